@@ -1,0 +1,263 @@
+"""The PROX dataset layout, read-only.
+
+::
+
+    <root>/scenes/<Scene>.ply               scene mesh, world frame W (z-up, metres)
+    <root>/cam2world/<Scene>.json           4x4 X_WC (PROX cam2world)
+    <root>/calibration/{Color,IR}.json      see prox_drake.io.calibration
+    <root>/sdf/<Scene>.json, _sdf.npy       read by prox_drake.scene.SDFGrid.load_prox
+    <root>/body_segments/<part>.json        {"verts_ind": [...], ...}; body_mask.json = flat list
+    <root>/keypoints/<rec>/<frame>_keypoints.json
+    <root>/recordings/<rec>/{Color/*.jpg, Depth/*.png, BodyIndexColor/*.png, BodyIndex/*.png}
+
+Recording names are ``Scene_Subject_Seq``; the scene is ``rec.split('_')[0]``.  Frame names
+(``s001_frame_00001__00.00.00.033``; the timestamps differ per recording) are always
+globbed and sorted, never constructed: from ``keypoints/<rec>/`` if that folder exists,
+else from ``recordings/<rec>/Color/``.  ``X_WC`` is built here and nowhere else.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from prox_drake.camera import Camera
+from prox_drake.errors import InputError
+from prox_drake.io import depth as depth_mod
+from prox_drake.io import images
+from prox_drake.io.calibration import CameraCalibration, read_calibration, read_cam2world
+from prox_drake.io.keypoints import Keypoints2D, read_openpose_json
+
+KEYPOINT_SUFFIX = "_keypoints.json"
+DEFAULT_IMAGE_SIZE = (1920, 1080)
+
+
+def scene_of(recording: str) -> str:
+    """``'N3OpenArea_00157_01'`` -> ``'N3OpenArea'``."""
+    return recording.split("_")[0]
+
+
+class ProxDataset:
+    """Read access to a PROX-layout folder.
+
+    Args:
+        root: the dataset folder.
+        flip: mirror Color/Depth/masks horizontally after reading (PROX's ``flip: True``).
+        strict_calibration: reject Color/IR files whose R/T disagree with view_mtx.
+    """
+
+    def __init__(self, root: str | os.PathLike, flip: bool = True, strict_calibration: bool = True):
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise InputError(self.root, "dataset folder not found")
+        self.flip = flip
+        self.strict_calibration = strict_calibration
+        self._calib: dict[str, CameraCalibration] = {}
+
+    # -- layout ---------------------------------------------------------------------------
+    @property
+    def sdf_dir(self) -> Path:
+        """Folder holding ``<Scene>.json`` + ``<Scene>_sdf.npy`` (for SDFGrid.load_prox)."""
+        return self.root / "sdf"
+
+    def sdf_paths(self, scene: str) -> tuple[Path, Path]:
+        """(json, npy) paths of a scene's SDF."""
+        return self.sdf_dir / f"{scene}.json", self.sdf_dir / f"{scene}_sdf.npy"
+
+    def scene_mesh_path(self, scene: str) -> Path:
+        return self.root / "scenes" / f"{scene}.ply"
+
+    def cam2world_path(self, scene: str) -> Path:
+        return self.root / "cam2world" / f"{scene}.json"
+
+    def calibration_path(self, name: str) -> Path:
+        """``name`` is ``'Color'`` or ``'IR'``."""
+        return self.root / "calibration" / f"{name}.json"
+
+    def recording_dir(self, rec: str) -> Path:
+        return self.root / "recordings" / rec
+
+    def keypoints_path(self, rec: str, frame: str) -> Path:
+        return self.root / "keypoints" / rec / f"{frame}{KEYPOINT_SUFFIX}"
+
+    def color_path(self, rec: str, frame: str) -> Path:
+        return self.recording_dir(rec) / "Color" / f"{frame}.jpg"
+
+    def depth_path(self, rec: str, frame: str) -> Path:
+        return self.recording_dir(rec) / "Depth" / f"{frame}.png"
+
+    def mask_path(self, rec: str, frame: str) -> tuple[Path, bool]:
+        """(path, on_color): BodyIndexColor if present, else the Kinect BodyIndex."""
+        color_mask = self.recording_dir(rec) / "BodyIndexColor" / f"{frame}.png"
+        if color_mask.is_file():
+            return color_mask, True
+        depth_mask = self.recording_dir(rec) / "BodyIndex" / f"{frame}.png"
+        if depth_mask.is_file():
+            return depth_mask, False
+        raise InputError(color_mask, "no body mask (neither BodyIndexColor/ nor BodyIndex/ has this frame)")
+
+    # -- listing --------------------------------------------------------------------------
+    def recordings(self) -> list[str]:
+        """Sorted recording names found under ``recordings/`` or ``keypoints/``."""
+        names = set()
+        for sub in ("recordings", "keypoints"):
+            folder = self.root / sub
+            if folder.is_dir():
+                names.update(p.name for p in folder.iterdir() if p.is_dir())
+        return sorted(names)
+
+    def scene_of(self, rec: str) -> str:
+        return scene_of(rec)
+
+    def frames(self, rec: str) -> list[str]:
+        """Sorted frame names of a recording (see module docstring for the source)."""
+        kp_dir = self.root / "keypoints" / rec
+        if kp_dir.is_dir():
+            return sorted(p.name[: -len(KEYPOINT_SUFFIX)] for p in kp_dir.glob(f"*{KEYPOINT_SUFFIX}"))
+        color_dir = self.recording_dir(rec) / "Color"
+        if color_dir.is_dir():
+            return sorted(p.stem for p in color_dir.glob("*.jpg"))
+        raise InputError(kp_dir, f"recording {rec!r} has neither keypoints/{rec}/ nor recordings/{rec}/Color/")
+
+    # -- camera ---------------------------------------------------------------------------
+    def calibration(self, name: str) -> CameraCalibration:
+        """``Color`` or ``IR`` calibration (cached)."""
+        if name not in self._calib:
+            self._calib[name] = read_calibration(self.calibration_path(name), strict=self.strict_calibration)
+        return self._calib[name]
+
+    def image_size(self, scene: str) -> tuple[int, int]:
+        """(width, height) of the first Color image of any recording of ``scene``, else 1920x1080."""
+        for rec in self.recordings():
+            if scene_of(rec) != scene:
+                continue
+            color_dir = self.recording_dir(rec) / "Color"
+            first = sorted(color_dir.glob("*.jpg"))[:1] if color_dir.is_dir() else []
+            if first:
+                return images.image_size(first[0])
+        return DEFAULT_IMAGE_SIZE
+
+    def camera(self, scene: str) -> Camera:
+        """Colour camera of a scene: Color.json intrinsics, ``X_WC`` from cam2world."""
+        color = self.calibration("Color")
+        width, height = self.image_size(scene)
+        X_WC = read_cam2world(self.cam2world_path(scene))
+        return Camera(color.fx, color.fy, color.cx, color.cy, width, height, X_WC)
+
+    # -- per-frame data -------------------------------------------------------------------
+    def keypoints(self, rec: str, frame: str, person: str | int = "max_conf") -> Keypoints2D:
+        """One person's OpenPose keypoints (as stored, i.e. in the flipped frame)."""
+        return read_openpose_json(self.keypoints_path(rec, frame), person)
+
+    def read_color(self, rec: str, frame: str) -> np.ndarray:
+        """(H, W, 3) uint8 BGR, flipped if ``self.flip``."""
+        return images.read_color(self.color_path(rec, frame), self.flip)
+
+    def read_depth(self, rec: str, frame: str) -> np.ndarray:
+        """(H, W) metres, flipped if ``self.flip``."""
+        return images.read_depth(self.depth_path(rec, frame), self.flip)
+
+    def read_mask(self, rec: str, frame: str) -> tuple[np.ndarray, bool]:
+        """(mask, on_color); see :meth:`mask_path`."""
+        path, on_color = self.mask_path(rec, frame)
+        return images.read_mask(path, self.flip), on_color
+
+    def depth_points(self, rec: str, frame: str, mask: bool = True, min_z: float = 0.01) -> np.ndarray:
+        """(N, 3) body points p_C (metres, colour camera frame); see prox_drake.io.depth."""
+        depth_m = self.read_depth(rec, frame)
+        mask_img, on_color = self.read_mask(rec, frame) if mask else (None, True)
+        return depth_mod.depth_points(
+            depth_m, self.calibration("IR"), self.calibration("Color"), mask_img, on_color, min_z
+        )
+
+    def depth_points_world(self, rec: str, frame: str, mask: bool = True) -> np.ndarray:
+        """(N, 3) body points p_W (metres, world frame)."""
+        return depth_mod.points_to_world(self.depth_points(rec, frame, mask), self.camera(scene_of(rec)))
+
+    def body_segments(self) -> dict[str, np.ndarray]:
+        """``{part: (n,) int vertex ids}`` from ``body_segments/*.json`` (``body_mask`` included)."""
+        folder = self.root / "body_segments"
+        if not folder.is_dir():
+            raise InputError(folder, "body_segments folder not found")
+        return {p.stem: read_body_segment(p) for p in sorted(folder.glob("*.json"))}
+
+
+def read_body_segment(path: str | os.PathLike) -> np.ndarray:
+    """Vertex ids of one body-segment file: ``{"verts_ind": [...]}`` or a flat list."""
+    path = Path(path)
+    try:
+        with open(path) as handle:
+            data = json.load(handle)
+    except FileNotFoundError:
+        raise InputError(path, "file not found") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"not valid JSON ({exc})") from None
+    ids = data.get("verts_ind") if isinstance(data, dict) else data
+    try:
+        arr = np.asarray(ids, dtype=float)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.ndim != 1 or not np.all(np.isfinite(arr)) or np.any(arr < 0) or np.any(arr != np.round(arr)):
+        raise InputError(path, "expected a list of non-negative integer vertex ids (or {'verts_ind': [...]})")
+    # De-duplicate, as PROX does per part, keeping first-occurrence order.
+    _, first = np.unique(arr.astype(np.int64), return_index=True)
+    return arr.astype(np.int64)[np.sort(first)]
+
+
+@dataclass
+class SequenceLoad:
+    """Result of :func:`load_sequence`.
+
+    Attributes:
+        good: [(frame, value)] in frame order, for frames that loaded.
+        skipped: [(frame, error message)] for frames that raised InputError.
+    """
+
+    good: list[tuple[str, Any]] = field(default_factory=list)
+    skipped: list[tuple[str, str]] = field(default_factory=list)
+
+    @property
+    def frames(self) -> list[str]:
+        return [frame for frame, _ in self.good]
+
+    @property
+    def values(self) -> list[Any]:
+        return [value for _, value in self.good]
+
+
+def load_sequence(
+    dataset: ProxDataset,
+    rec: str,
+    load: Callable[[str], Any] | None = None,
+    frames: Iterable[str] | None = None,
+    start: int = 0,
+    step: int = 1,
+    report: Callable[[str, str], None] | None = None,
+) -> SequenceLoad:
+    """Load every frame of a recording, skipping (and reporting) bad ones.
+
+    Args:
+        load: ``frame -> value``; default ``dataset.keypoints(rec, frame)``.
+        frames: frame names; default ``dataset.frames(rec)[start::step]``.
+        report: called as ``report(frame, message)`` for every skipped frame.
+
+    Only :class:`InputError` (bad data, including NoPersonError) is caught; programming
+    errors still propagate.
+    """
+    if load is None:
+        load = lambda frame: dataset.keypoints(rec, frame)  # noqa: E731
+    names = list(frames) if frames is not None else dataset.frames(rec)[start::step]
+    out = SequenceLoad()
+    for frame in names:
+        try:
+            out.good.append((frame, load(frame)))
+        except InputError as exc:
+            out.skipped.append((frame, str(exc)))
+            if report is not None:
+                report(frame, str(exc))
+    return out

@@ -1,0 +1,185 @@
+"""OpenPose keypoint files (``keypoints/<recording>/<frame>_keypoints.json``).
+
+Keypoints are in pixels of the colour image *as stored* (PROX's quantitative keypoints are
+already in the horizontally flipped frame, so they are never flipped here).  Each row is
+(x, y, confidence); a zero confidence means "not detected".
+
+Person selection when a file holds several people (``person=``):
+
+* ``"max_conf"`` (default): the person with the highest summed BODY_25 confidence;
+  ties go to the earlier person.  More robust than PROX, which takes the first.
+* ``"first"``: the first person with any non-zero body confidence (PROX/SMPLify-X order).
+* an ``int``: that index in ``people``.
+
+A file with no person, or whose candidates all have zero body confidence, raises
+:class:`NoPersonError`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from prox_drake.errors import InputError, NoPersonError
+from prox_drake.paths import atomic_open
+
+# OpenPose part name -> (json key, number of keypoints).  Order = OpenPose's key order.
+_PARTS = {
+    "body": ("pose_keypoints_2d", 25),
+    "face": ("face_keypoints_2d", 70),
+    "left_hand": ("hand_left_keypoints_2d", 21),
+    "right_hand": ("hand_right_keypoints_2d", 21),
+}
+_EMPTY_3D_KEYS = ("pose_keypoints_3d", "face_keypoints_3d", "hand_left_keypoints_3d", "hand_right_keypoints_3d")
+
+
+def _zeros(n: int):
+    return lambda: np.zeros((n, 3))
+
+
+@dataclass
+class Keypoints2D:
+    """One detected person.  All arrays are (n, 3) = (x px, y px, confidence in [0, 1]).
+
+    Attributes:
+        body: (25, 3) BODY_25.
+        left_hand, right_hand: (21, 3) each, zeros if not detected.
+        face: (70, 3), zeros if not detected.
+        path: the file read from (None if built in memory).
+        person_index: index in the file's ``people`` list (None if built in memory).
+        gender: ``gender_gt`` or ``gender_pd`` if the file gives one.
+    """
+
+    body: np.ndarray = field(default_factory=_zeros(25))
+    left_hand: np.ndarray = field(default_factory=_zeros(21))
+    right_hand: np.ndarray = field(default_factory=_zeros(21))
+    face: np.ndarray = field(default_factory=_zeros(70))
+    path: str | None = None
+    person_index: int | None = None
+    gender: str | None = None
+
+    @property
+    def body_confidence(self) -> float:
+        """Summed BODY_25 confidence (the ``max_conf`` selection score)."""
+        return float(np.sum(self.body[:, 2]))
+
+    def stacked(self, face_contour: bool = False) -> np.ndarray:
+        """PROX's (118, 3) stack: body 25 + left hand 21 + right hand 21 + face 51
+        (face ``[17:68]``; with ``face_contour`` the 17 contour points are appended -> 135)."""
+        face = self.face[17:68]
+        if face_contour:
+            face = np.concatenate([face, self.face[:17]])
+        return np.concatenate([self.body, self.left_hand, self.right_hand, face])
+
+
+def _parse_part(path, person: dict, index: int, name: str) -> np.ndarray:
+    key, n = _PARTS[name]
+    raw = person.get(key)
+    if raw is None or (isinstance(raw, list) and len(raw) == 0):
+        if name == "body":
+            raise InputError(path, f"people[{index}] has no {key!r}")
+        return np.zeros((n, 3))  # OpenPose writes [] for a disabled hand/face detector
+    try:
+        arr = np.asarray(raw, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(path, f"people[{index}].{key} is not a flat list of numbers") from None
+    if arr.ndim != 1 or arr.size != 3 * n:
+        raise InputError(path, f"people[{index}].{key} has {arr.size} values, expected {3 * n} ({n} x 3)")
+    if not np.all(np.isfinite(arr)):
+        raise InputError(path, f"people[{index}].{key} holds NaN or infinite values")
+    return arr.reshape(n, 3)
+
+
+def read_openpose_people(path: str | os.PathLike) -> list[Keypoints2D]:
+    """All people in an OpenPose JSON file, in file order (zero-confidence ones included).
+
+    Raises:
+        InputError naming ``path`` for a missing file, broken JSON, missing
+        ``people``/``pose_keypoints_2d``, wrong lengths or NaNs.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "keypoint file not found")
+    try:
+        with open(path) as handle:
+            data = json.load(handle)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"not valid JSON ({exc})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("people"), list):
+        raise InputError(path, "expected an OpenPose object with a 'people' list")
+    people = []
+    for index, person in enumerate(data["people"]):
+        if not isinstance(person, dict):
+            raise InputError(path, f"people[{index}] is not an object")
+        parts = {name: _parse_part(path, person, index, name) for name in _PARTS}
+        gender = person.get("gender_gt", person.get("gender_pd"))
+        people.append(
+            Keypoints2D(**parts, path=str(path), person_index=index, gender=gender if isinstance(gender, str) else None)
+        )
+    return people
+
+
+def select_person(people: list[Keypoints2D], person: str | int = "max_conf", path=None) -> Keypoints2D:
+    """Pick one person by the rule in the module docstring.
+
+    Raises:
+        NoPersonError naming ``path`` if no usable person; InputError for a bad ``person``.
+    """
+    usable = [p for p in people if np.any(p.body[:, 2] > 0)]
+    if isinstance(person, (int, np.integer)) and not isinstance(person, bool):
+        if not 0 <= person < len(people):
+            raise NoPersonError(path, f"person {person} requested but the file holds {len(people)} people")
+        chosen = people[person]
+        if not np.any(chosen.body[:, 2] > 0):
+            raise NoPersonError(path, f"person {person} has all-zero body confidence")
+        return chosen
+    if person not in ("first", "max_conf"):
+        raise InputError(path, f"unknown person rule {person!r}; use 'first', 'max_conf' or an index")
+    if not usable:
+        what = "no people" if not people else f"{len(people)} people, all with zero body confidence"
+        raise NoPersonError(path, f"no usable person ({what})")
+    if person == "first":
+        return usable[0]
+    # max() keeps the first of equal scores, so ties go to the earlier person.
+    return max(usable, key=lambda p: p.body_confidence)
+
+
+def read_openpose_json(path: str | os.PathLike, person: str | int = "max_conf") -> Keypoints2D:
+    """Read one person from an OpenPose JSON file (see :func:`select_person`)."""
+    return select_person(read_openpose_people(path), person, path)
+
+
+def _flat(arr: np.ndarray, n: int, name: str) -> list[float]:
+    arr = np.asarray(arr, dtype=float)
+    if arr.shape != (n, 3):
+        raise ValueError(f"{name} must have shape ({n}, 3), got {arr.shape}")
+    return [float(v) for v in arr.ravel()]
+
+
+def openpose_dict(people: list[Keypoints2D]) -> dict:
+    """The OpenPose 1.3 JSON object for ``people`` (key order as OpenPose writes it)."""
+    out = []
+    for p in people:
+        entry = {"person_id": [-1]}
+        for name, (key, n) in _PARTS.items():
+            entry[key] = _flat(getattr(p, name), n, name)
+        for key in _EMPTY_3D_KEYS:
+            entry[key] = []
+        out.append(entry)
+    return {"version": 1.3, "people": out}
+
+
+def write_openpose_json(path: str | os.PathLike, people: list[Keypoints2D]) -> None:
+    """Write ``people`` in OpenPose's exact layout, compact like OpenPose (atomically)::
+
+        {"version":1.3,"people":[{"person_id":[-1],"pose_keypoints_2d":[75],
+         "face_keypoints_2d":[210],"hand_left_keypoints_2d":[63],
+         "hand_right_keypoints_2d":[63],"pose_keypoints_3d":[],...}]}
+    """
+    text = json.dumps(openpose_dict(people), separators=(",", ":"))
+    with atomic_open(path, "w") as handle:
+        handle.write(text + "\n")

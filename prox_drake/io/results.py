@@ -1,0 +1,285 @@
+"""Fit results in PROX's output layout.
+
+::
+
+    <out>/<rec>/config.json                     run configuration (write_run_config)
+    <out>/<rec>/results/<frame>/000.npz         FrameResult (this module's format, no pickles)
+    <out>/<rec>/results/<frame>/000.pkl         PROX-compatible SMPL-X parameters (optional)
+    <out>/<rec>/meshes/<frame>/000.ply          body mesh, world frame W
+
+``000`` is the person id.  The npz is written *last*, so its existence means the frame is
+complete (every file is written atomically): :func:`result_done` relies on that.
+
+npz keys: ``vertices`` (V, 3), ``joints`` (J, 3), ``keypoints`` (25, 3) -- all world
+frame, metres; optional ``faces`` (F, 3); ``param_<name>`` for each fitted parameter;
+``model``, ``solver_status``, ``iterations``, ``time`` (seconds) and ``meta_<name>`` as 0-d
+arrays.  Read with ``allow_pickle=False``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import io
+import os
+import pickle
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from prox_drake.errors import InputError
+from prox_drake.paths import atomic_open, atomic_save_npz, atomic_write_json
+
+# Keys of PROX's per-frame pkl (prox/fit_single_frame.py), each (1, n) or (1, 3, 3) float32.
+PROX_PKL_KEYS = (
+    "betas",
+    "global_orient",
+    "transl",
+    "body_pose",
+    "left_hand_pose",
+    "right_hand_pose",
+    "jaw_pose",
+    "leye_pose",
+    "reye_pose",
+    "expression",
+    "camera_rotation",
+    "camera_translation",
+)
+_FIXED_KEYS = ("vertices", "joints", "keypoints", "faces", "model", "solver_status", "iterations", "time")
+
+
+@dataclass
+class FrameResult:
+    """One fitted body.
+
+    Attributes:
+        vertices: (V, 3) world-frame vertices, metres.
+        joints: (J, 3) world-frame model joints, metres.
+        keypoints: (25, 3) world-frame BODY_25 3D keypoints, metres.
+        params: fitted parameters by name (e.g. ``shape``, ``pose``, ``global_rotation``,
+            ``translation``), any numeric arrays; stored as ``param_<name>``.
+        model: body-model name (``"smplx"``, ``"anny"``, ...).
+        status: solver status string.
+        iterations: solver iterations.
+        time: wall time in seconds.
+        faces: (F, 3) triangle indices (needed for the .ply mesh).
+        metadata: extra scalars/strings (int, float, bool, str), stored as 0-d arrays.
+        prox_params: PROX pkl parameters (keys from ``PROX_PKL_KEYS``) for SMPL-X bodies.
+    """
+
+    vertices: np.ndarray
+    joints: np.ndarray
+    keypoints: np.ndarray
+    params: dict[str, np.ndarray] = field(default_factory=dict)
+    model: str = ""
+    status: str = ""
+    iterations: int = 0
+    time: float = 0.0
+    faces: np.ndarray | None = None
+    metadata: dict[str, Any] = field(default_factory=dict)
+    prox_params: dict[str, np.ndarray] | None = None
+
+
+def frame_dir(out: str | os.PathLike, rec: str, frame: str) -> Path:
+    return Path(out) / rec / "results" / frame
+
+
+def result_path(out: str | os.PathLike, rec: str, frame: str, person: int = 0) -> Path:
+    return frame_dir(out, rec, frame) / f"{person:03d}.npz"
+
+
+def pkl_path(out: str | os.PathLike, rec: str, frame: str, person: int = 0) -> Path:
+    return frame_dir(out, rec, frame) / f"{person:03d}.pkl"
+
+
+def mesh_path(out: str | os.PathLike, rec: str, frame: str, person: int = 0) -> Path:
+    return Path(out) / rec / "meshes" / frame / f"{person:03d}.ply"
+
+
+def result_done(out: str | os.PathLike, rec: str, frame: str, person: int = 0) -> bool:
+    """True if the frame's npz exists (written last and atomically => the frame is complete)."""
+    return result_path(out, rec, frame, person).is_file()
+
+
+def result_frames(out: str | os.PathLike, rec: str, person: int = 0) -> list[str]:
+    """Sorted frames of ``rec`` that have a result npz."""
+    folder = Path(out) / rec / "results"
+    if not folder.is_dir():
+        return []
+    return sorted(p.name for p in folder.iterdir() if (p / f"{person:03d}.npz").is_file())
+
+
+def _check_meta_value(key: str, value: Any) -> np.ndarray:
+    if isinstance(value, (bool, int, float, str, np.bool_, np.integer, np.floating, np.str_)):
+        return np.asarray(value)
+    raise TypeError(f"metadata {key!r} must be a scalar or string, got {type(value).__name__}")
+
+
+def _meta_from_array(arr: np.ndarray) -> Any:
+    # 0-d arrays back to plain Python values, so metadata compares equal after a round trip.
+    return arr.item() if arr.dtype.kind in "biufU" else arr
+
+
+def write_frame_result(
+    out: str | os.PathLike,
+    rec: str,
+    frame: str,
+    result: FrameResult,
+    overwrite: bool = False,
+    person: int = 0,
+) -> bool:
+    """Write a frame's npz (+ ply if faces given, + pkl if prox_params given).
+
+    Returns:
+        False if the frame was already done and ``overwrite`` is False (nothing written),
+        else True.
+    """
+    if not overwrite and result_done(out, rec, frame, person):
+        return False
+    arrays: dict[str, Any] = {
+        "vertices": np.asarray(result.vertices),
+        "joints": np.asarray(result.joints),
+        "keypoints": np.asarray(result.keypoints),
+        "model": np.asarray(str(result.model)),
+        "solver_status": np.asarray(str(result.status)),
+        "iterations": np.asarray(int(result.iterations)),
+        "time": np.asarray(float(result.time)),
+    }
+    for name, arr in (("vertices", arrays["vertices"]), ("joints", arrays["joints"]), ("keypoints", arrays["keypoints"])):
+        if arr.ndim != 2 or arr.shape[1] != 3:
+            raise ValueError(f"{name} must be (n, 3), got {arr.shape}")
+    if result.faces is not None:
+        arrays["faces"] = np.asarray(result.faces)
+    for name, value in result.params.items():
+        arrays[f"param_{name}"] = np.asarray(value)
+    for key, value in result.metadata.items():
+        arrays[f"meta_{key}"] = _check_meta_value(key, value)
+
+    if result.faces is not None:
+        write_mesh_ply(mesh_path(out, rec, frame, person), arrays["vertices"], arrays["faces"])
+    if result.prox_params:
+        write_prox_pkl(pkl_path(out, rec, frame, person), result.prox_params)
+    atomic_save_npz(result_path(out, rec, frame, person), **arrays)  # last: marks the frame done
+    return True
+
+
+def read_frame_result(path_or_out: str | os.PathLike, rec: str | None = None, frame: str | None = None,
+                      person: int = 0, with_pkl: bool = True) -> FrameResult:
+    """Read a FrameResult from an npz path, or from ``(out, rec, frame)``.
+
+    Raises:
+        InputError naming the file if missing, unreadable, or lacking required keys.
+    """
+    path = Path(path_or_out) if rec is None else result_path(path_or_out, rec, frame, person)
+    if not path.is_file():
+        raise InputError(path, "result file not found")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {key: data[key] for key in data.files}
+    except Exception as exc:  # zipfile/ValueError/OSError: all mean a broken file
+        raise InputError(path, f"cannot read result npz ({exc})") from None
+    for key in ("vertices", "joints", "keypoints"):
+        if key not in arrays:
+            raise InputError(path, f"missing array {key!r}")
+    result = FrameResult(
+        vertices=arrays["vertices"],
+        joints=arrays["joints"],
+        keypoints=arrays["keypoints"],
+        params={k[len("param_"):]: v for k, v in arrays.items() if k.startswith("param_")},
+        model=str(arrays["model"]) if "model" in arrays else "",
+        status=str(arrays["solver_status"]) if "solver_status" in arrays else "",
+        iterations=int(arrays["iterations"]) if "iterations" in arrays else 0,
+        time=float(arrays["time"]) if "time" in arrays else 0.0,
+        faces=arrays.get("faces"),
+        metadata={k[len("meta_"):]: _meta_from_array(v) for k, v in arrays.items() if k.startswith("meta_")},
+    )
+    pkl = path.with_suffix(".pkl")
+    if with_pkl and pkl.is_file():
+        result.prox_params = read_prox_pkl(pkl)
+    return result
+
+
+def write_mesh_ply(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Binary PLY of a triangle mesh (trimesh export, atomically); vertices in W, metres."""
+    import trimesh  # imported here: only mesh writing needs it
+
+    mesh = trimesh.Trimesh(np.asarray(vertices, dtype=float), np.asarray(faces), process=False)
+    data = mesh.export(file_type="ply")
+    with atomic_open(path, "wb") as handle:
+        handle.write(data)
+
+
+def write_prox_pkl(path: str | os.PathLike, params: dict[str, np.ndarray]) -> None:
+    """Write PROX's SMPL-X pkl: a dict of float32 arrays with a leading batch dim of 1."""
+    unknown = set(params) - set(PROX_PKL_KEYS)
+    if unknown:
+        raise ValueError(f"unknown PROX pkl keys {sorted(unknown)}; allowed: {PROX_PKL_KEYS}")
+    out = {}
+    for key, value in params.items():
+        arr = np.asarray(value, dtype=np.float32)
+        out[key] = arr if arr.ndim >= 2 and arr.shape[0] == 1 else arr[None]
+    with atomic_open(path, "wb") as handle:
+        pickle.dump(out, handle, protocol=4)
+
+
+class _NumpyOnlyUnpickler(pickle.Unpickler):
+    """Refuses everything but numpy arrays/dtypes and plain containers (no code execution)."""
+
+    _ALLOWED = {
+        ("numpy.core.multiarray", "_reconstruct"),
+        ("numpy._core.multiarray", "_reconstruct"),
+        ("numpy.core.multiarray", "scalar"),
+        ("numpy._core.multiarray", "scalar"),
+        ("numpy", "ndarray"),
+        ("numpy", "dtype"),
+        ("collections", "OrderedDict"),
+    }
+
+    def find_class(self, module, name):
+        if (module, name) in self._ALLOWED:
+            return super().find_class(module, name)
+        raise pickle.UnpicklingError(f"refusing to unpickle {module}.{name}")
+
+
+def read_prox_pkl(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Read a PROX result pkl (ours, or PROX's/MoSh's) safely: only numpy arrays allowed."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "pkl file not found")
+    try:
+        with open(path, "rb") as handle:
+            data = _NumpyOnlyUnpickler(io.BytesIO(handle.read()), encoding="latin1").load()
+    except Exception as exc:
+        raise InputError(path, f"cannot read pkl ({exc})") from None
+    if not isinstance(data, dict):
+        raise InputError(path, "expected a dict of arrays")
+    return {str(k): np.asarray(v) for k, v in data.items()}
+
+
+def _jsonable(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _jsonable(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, set)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    if isinstance(obj, enum.Enum):
+        return _jsonable(obj.value)
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    return repr(obj)
+
+
+def write_run_config(out: str | os.PathLike, rec: str, config: Any) -> Path:
+    """Write ``<out>/<rec>/config.json`` from a dataclass or dict (atomically)."""
+    path = Path(out) / rec / "config.json"
+    atomic_write_json(path, _jsonable(config))
+    return path
