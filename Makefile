@@ -13,6 +13,7 @@ $(STAMP): requirements.txt requirements-nodeps.txt
 	$(VPY) -m pip install -q --upgrade pip
 	$(VPY) -m pip install -q -r requirements.txt
 	$(VPY) -m pip install -q --no-deps -r requirements-nodeps.txt
+	$(VPY) -m pip install -q --no-deps -e .
 	touch $(STAMP)
 
 setup: $(STAMP)

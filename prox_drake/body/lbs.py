@@ -1,0 +1,330 @@
+"""One numpy linear-blend-skinning core, with analytic Jacobians, shared by every body model.
+
+Notation (body frame B = world W once the global translation is applied; metres):
+
+* Rest frame of joint j: ``T_j = [Rr_j | h_j]`` (ANNY: bone frame with local Y along the
+  bone; SMPL-X: ``[I | J_j]``).  Both may depend on shape.
+* Local pose of joint j: ``Rp_j = exp([theta_j]x)``, axis-angle in the joint's rest frame.
+* Posed joint frame ``F_j = G_parent(j) T_j Rp_j``; skinning transform ``G_j = F_j T_j^-1``.
+* Root (j = 0): ``G_0 = [Rp_0 | c + t - Rp_0 h_0]`` where ``c`` is the root's rest position
+  after recentring (ANNY recentres the root to the origin, c = 0; SMPL-X keeps c = J_0) and
+  ``t`` the global translation.  So theta_0 is the global rotation about the root joint.
+* A skinned point n has K slots (joint index ``idx[n,k]``, weight ``w[n,k]``, rest position
+  ``P[n,k]``): ``x_n = sum_k w_nk (RG_idx P_nk + tG_idx)``.  A mesh vertex has the same rest
+  position in every slot; a regressed keypoint is a "virtual vertex" whose slots carry the
+  weighted mean rest position of the vertices it averages.
+
+Jacobians (derived in ARCHITECTURE.md, "Body model"):
+
+* pose of joint a (pivot ``p_a`` = translation of F_a, ``M_a = R(F_a) Jr(theta_a)``; root:
+  ``p_0 = c + t``, ``M_0 = Rp_0 Jr(theta_0)``)::
+
+      dx_n/dtheta_a = -[y_na - W_na p_a]x M_a,   y_na = sum_{k: idx in sub(a)} w_nk c_nk,
+                                                  W_na = sum_{k: idx in sub(a)} w_nk
+* translation: ``dx_n/dt = (sum_k w_nk) I``;
+* shape: forward-mode propagation of dT_j/ds through the kinematic tree plus the rest
+  position derivative ``sum_k w_nk RG_idx dP_nk/ds``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from prox_drake.rotations import hat, right_jacobian, rodrigues
+
+
+def tree_fronts(parents: np.ndarray) -> list[np.ndarray]:
+    """Group joints by depth (parents[j] < j, root has parent -1): list of index arrays."""
+    parents = np.asarray(parents)
+    depth = np.zeros(len(parents), dtype=int)
+    for j in range(1, len(parents)):
+        if parents[j] >= j:
+            raise ValueError("joints must be topologically sorted (parents[j] < j)")
+        depth[j] = depth[parents[j]] + 1
+    return [np.flatnonzero(depth == d) for d in range(1, depth.max() + 1)]
+
+
+def subtree_mask(parents: np.ndarray) -> np.ndarray:
+    """(J, J) bool, ``mask[a, j]`` is True when j is a or a descendant of a."""
+    J = len(parents)
+    mask = np.eye(J, dtype=bool)
+    for j in range(1, J):  # parents come first, so ancestors' rows are final
+        mask[:, j] |= mask[:, parents[j]]
+    return mask
+
+
+@dataclass
+class RestFrames:
+    """Shape-dependent rest frames ``T_j`` and (optionally) their shape derivatives.
+
+    Attributes:
+        R: (J, 3, 3) rest rotations Rr_j.
+        h: (J, 3) rest joint positions (metres, body frame before recentring).
+        c: (3,) root position after recentring (ANNY: zeros; SMPL-X: h[0]).
+        dR: (J, S, 3, 3) dRr_j/ds or None.
+        dh: (J, S, 3) dh_j/ds or None.
+        dc: (S, 3) dc/ds or None.
+    """
+
+    R: np.ndarray
+    h: np.ndarray
+    c: np.ndarray
+    dR: np.ndarray | None = None
+    dh: np.ndarray | None = None
+    dc: np.ndarray | None = None
+
+
+@dataclass
+class Kinematics:
+    """Posed transforms for one pose.
+
+    Attributes:
+        RF, tF: (J, 3, 3), (J, 3) posed joint frames F_j (world).
+        RG, tG: (J, 3, 3), (J, 3) skinning transforms G_j (world).
+        Rp: (J, 3, 3) local pose rotations.
+        dRG, dtG: (J, S, 3, 3), (J, S, 3) shape derivatives of G_j, or None.
+    """
+
+    RF: np.ndarray
+    tF: np.ndarray
+    RG: np.ndarray
+    tG: np.ndarray
+    Rp: np.ndarray
+    dRG: np.ndarray | None = None
+    dtG: np.ndarray | None = None
+
+
+def forward_kinematics(
+    rest: RestFrames,
+    pose: np.ndarray,
+    translation: np.ndarray,
+    fronts: list[np.ndarray],
+    parents: np.ndarray,
+    shape_derivatives: bool = False,
+) -> Kinematics:
+    """Pose the skeleton.
+
+    Args:
+        rest: rest frames (with derivatives if ``shape_derivatives``).
+        pose: (J, 3) axis-angle per joint; pose[0] is the global rotation about the root.
+        translation: (3,) global translation t (metres).
+        fronts: ``tree_fronts(parents)``.
+        parents: (J,) parent indices.
+        shape_derivatives: also propagate d/dshape (needs rest.dR, rest.dh, rest.dc).
+    """
+    J = len(parents)
+    Rp = rodrigues(pose)
+    RF = np.empty((J, 3, 3))
+    tF = np.empty((J, 3))
+    RG = np.empty((J, 3, 3))
+    tG = np.empty((J, 3))
+    RG[0] = Rp[0]
+    tG[0] = rest.c + translation - Rp[0] @ rest.h[0]
+    RF[0] = Rp[0] @ rest.R[0]
+    tF[0] = rest.c + translation
+    if shape_derivatives:
+        S = rest.dh.shape[1]
+        dRG = np.zeros((J, S, 3, 3))
+        dtG = np.zeros((J, S, 3))
+        dtG[0] = rest.dc - rest.dh[0] @ Rp[0].T
+    for front in fronts:
+        par = parents[front]
+        RrRp = rest.R[front] @ Rp[front]
+        RF[front] = RG[par] @ RrRp
+        tF[front] = np.einsum("jab,jb->ja", RG[par], rest.h[front]) + tG[par]
+        RG[front] = RF[front] @ np.swapaxes(rest.R[front], -1, -2)
+        tG[front] = tF[front] - np.einsum("jab,jb->ja", RG[front], rest.h[front])
+        if shape_derivatives:
+            # Forward-mode: d(F_j) from d(G_parent) and d(T_j); then d(G_j) = d(F_j T_j^-1).
+            dRr = rest.dR[front]  # (n, S, 3, 3)
+            dh = rest.dh[front]  # (n, S, 3)
+            RGp = RG[par][:, None]
+            dRF = dRG[par] @ RrRp[:, None] + RGp @ (dRr @ Rp[front][:, None])
+            dtF = (
+                np.einsum("jsab,jb->jsa", dRG[par], rest.h[front])
+                + np.einsum("jab,jsb->jsa", RG[par], dh)
+                + dtG[par]
+            )
+            RrT = np.swapaxes(rest.R[front], -1, -2)[:, None]
+            dRG[front] = dRF @ RrT + RF[front][:, None] @ np.swapaxes(dRr, -1, -2)
+            dtG[front] = (
+                dtF
+                - np.einsum("jsab,jb->jsa", dRG[front], rest.h[front])
+                - np.einsum("jab,jsb->jsa", RG[front], dh)
+            )
+    out = Kinematics(RF=RF, tF=tF, RG=RG, tG=tG, Rp=Rp)
+    if shape_derivatives:
+        out.dRG, out.dtG = dRG, dtG
+    return out
+
+
+@dataclass
+class PointSet:
+    """A set of N skinned points (mesh vertices or regressed virtual vertices).
+
+    Attributes:
+        idx: (N, K) joint index per slot (padding slots have weight 0).
+        w: (N, K) skinning weight per slot; rows sum to 1 for vertices and keypoints.
+        P0: (N, Ks, 3) rest positions at the template (Ks = 1 for mesh vertices, K otherwise).
+        basis: (C, N, Ks, 3) shape-coefficient basis of the rest positions, or None.
+        name: label for caches and messages.
+    """
+
+    idx: np.ndarray
+    w: np.ndarray
+    P0: np.ndarray
+    basis: np.ndarray | None = None
+    name: str = ""
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def n(self) -> int:
+        return self.idx.shape[0]
+
+    def rest_positions(self, coeffs: np.ndarray | None) -> np.ndarray:
+        """(N, Ks, 3) rest positions for blend coefficients ``coeffs`` (C,)."""
+        if self.basis is None or coeffs is None:
+            return self.P0
+        key = ("P", coeffs.tobytes())
+        hit = self._cache.get("P")
+        if hit is not None and hit[0] == key:
+            return hit[1]
+        P = self.P0 + np.tensordot(coeffs, self.basis, axes=(0, 0))
+        self._cache["P"] = (key, P)
+        return P
+
+    def rest_position_derivative(self, dcoeffs: np.ndarray) -> np.ndarray:
+        """(N, Ks, 3, S) derivative of the rest positions for dC/ds (C, S)."""
+        if self.basis is None:
+            return np.zeros(self.P0.shape + (dcoeffs.shape[1],))
+        return np.tensordot(self.basis, dcoeffs, axes=(0, 0))
+
+    def active_weights(self, subtree: np.ndarray, active: np.ndarray) -> np.ndarray:
+        """(N, A, K) weight of each slot that lies in the subtree of each active joint."""
+        key = ("mw", active.tobytes())
+        hit = self._cache.get(key)
+        if hit is None:
+            inside = subtree[active][:, self.idx]  # (A, N, K)
+            hit = np.ascontiguousarray(np.transpose(inside * self.w[None], (1, 0, 2)))
+            self._cache[key] = hit
+        return hit
+
+
+def slot_contributions(kin: Kinematics, points: PointSet, P: np.ndarray) -> np.ndarray:
+    """(N, K, 3) per-slot transformed rest positions ``RG_idx P + tG_idx``."""
+    RG = kin.RG[points.idx]  # (N, K, 3, 3)
+    return np.einsum("nkab,nkb->nka", RG, np.broadcast_to(P, points.idx.shape + (3,))) + kin.tG[points.idx]
+
+
+def skin(kin: Kinematics, points: PointSet, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Posed point positions (N, 3) and the slot contributions (N, K, 3)."""
+    c = slot_contributions(kin, points, P)
+    return np.einsum("nk,nka->na", points.w, c), c
+
+
+def pose_pivots(kin: Kinematics, pose: np.ndarray, active: np.ndarray):
+    """Pivots p_a (A, 3) and angular-velocity maps M_a (A, 3, 3) of the active joints."""
+    Jr = right_jacobian(pose[active])
+    M = np.where(
+        (active == 0)[:, None, None],
+        kin.Rp[active] @ Jr,  # root: the pose rotation is on the left of the rest frame
+        kin.RF[active] @ Jr,
+    )
+    return kin.tF[active], M
+
+
+def pose_jacobian(
+    kin: Kinematics,
+    points: PointSet,
+    contributions: np.ndarray,
+    pose: np.ndarray,
+    active: np.ndarray,
+    subtree: np.ndarray,
+) -> np.ndarray:
+    """d x_n / d theta_a for the active joints: (N, 3, A, 3)."""
+    mw = points.active_weights(subtree, active)  # (N, A, K)
+    y = mw @ contributions  # (N, A, 3)
+    W = mw.sum(axis=2)  # (N, A)
+    p, M = pose_pivots(kin, pose, active)
+    r = y - W[..., None] * p[None]  # (N, A, 3)
+    # column i of the block: M[:, i] x r  ( = -[r]x M e_i )
+    cols = np.cross(np.swapaxes(M, -1, -2)[None], r[:, :, None, :])  # (N, A, 3(i), 3(xyz))
+    return np.transpose(cols, (0, 3, 1, 2))
+
+
+def shape_jacobian(
+    kin: Kinematics,
+    points: PointSet,
+    P: np.ndarray,
+    dP: np.ndarray | None,
+) -> np.ndarray:
+    """d x_n / d shape: (N, 3, S). Needs kinematics with shape derivatives.
+
+    Args:
+        P: (N, Ks, 3) rest positions.
+        dP: (N, Ks, 3, S) rest-position derivatives, or None when rest positions are fixed.
+    """
+    dRG = kin.dRG[points.idx]  # (N, K, S, 3, 3)
+    dtG = kin.dtG[points.idx]  # (N, K, S, 3)
+    Pb = np.broadcast_to(P, points.idx.shape + (3,))
+    d = np.einsum("nksab,nkb->nksa", dRG, Pb) + dtG
+    out = np.einsum("nk,nksa->nas", points.w, d)
+    if dP is not None:
+        RG = kin.RG[points.idx]
+        dPb = np.broadcast_to(dP, points.idx.shape + dP.shape[-2:])
+        out += np.einsum("nk,nkab,nkbs->nas", points.w, RG, dPb)
+    return out
+
+
+def rest_frames_from_heads_tails(
+    heads: np.ndarray,
+    tails: np.ndarray,
+    rolls: np.ndarray,
+    degenerate: np.ndarray,
+    dheads: np.ndarray | None = None,
+    dtails: np.ndarray | None = None,
+    y_axis: np.ndarray = np.array([0.0, 1.0, 0.0]),
+):
+    """Bone rest rotations: the minimal rotation taking +Y onto the bone, then the roll.
+
+    Matches MakeHuman/Blender bone frames as body-models builds them.  A bone parallel to
+    Y (cross product zero) gets the fixed ``degenerate`` rotation, as body-models does.
+
+    Args:
+        heads, tails: (J, 3) bone heads and tails.
+        rolls: (J, 3, 3) roll rotations (about local Y), applied on the right.
+        degenerate: (3, 3) rotation used for bones parallel to Y.
+        dheads, dtails: (J, S, 3) shape derivatives, optional.
+
+    Returns:
+        R (J, 3, 3) and, if derivatives were given, dR (J, S, 3, 3) (else None).
+    """
+    d = tails - heads
+    length = np.linalg.norm(d, axis=-1)
+    b = d / np.where(length > 0, length, 1.0)[:, None]
+    v = np.cross(b, y_axis)  # body-models' axis = b x y, angle = -atan2(|v|, b.y)
+    valid = np.linalg.norm(v, axis=-1) > 1e-7
+    # Minimal rotation y -> b: I + [u]x + [u]x^2/(1+c), u = y x b = -v, c = y.b
+    u = -v
+    c = b @ y_axis
+    U = hat(u)
+    denom = np.where(np.abs(1 + c) < 1e-12, 1e-12, 1 + c)
+    Rmin = np.eye(3) + U + (U @ U) / denom[:, None, None]
+    Rmin = np.where(valid[:, None, None], Rmin, degenerate)
+    R = Rmin @ rolls
+    if dheads is None:
+        return R, None
+    dd = dtails - dheads  # (J, S, 3)
+    proj = (np.eye(3)[None] - b[:, :, None] * b[:, None, :]) / np.where(length > 0, length, 1.0)[:, None, None]
+    db = np.einsum("jab,jsb->jsa", proj, dd)
+    du = np.cross(y_axis, db)  # u = y x b
+    dc = db @ y_axis  # (J, S)
+    dU = hat(du)  # (J, S, 3, 3)
+    U2 = (U @ U)[:, None]
+    dRmin = dU + (dU @ U[:, None] + U[:, None] @ dU) / denom[:, None, None, None] - U2 * (
+        dc / denom[:, None] ** 2
+    )[..., None, None]
+    dRmin = np.where(valid[:, None, None, None], dRmin, 0.0)
+    return R, dRmin @ rolls[:, None]
