@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from prox_drake.errors import InputError
-from prox_drake.paths import atomic_open, atomic_save_npz, atomic_write_json
+from prox_drake.paths import atomic_open, atomic_write_json
 
 # Keys of PROX's per-frame pkl (prox/fit_single_frame.py), each (1, n) or (1, 3, 3) float32.
 PROX_PKL_KEYS = (
@@ -47,7 +47,6 @@ PROX_PKL_KEYS = (
     "camera_rotation",
     "camera_translation",
 )
-_FIXED_KEYS = ("vertices", "joints", "keypoints", "faces", "model", "solver_status", "iterations", "time")
 
 
 @dataclass
@@ -157,11 +156,22 @@ def write_frame_result(
     for key, value in result.metadata.items():
         arrays[f"meta_{key}"] = _check_meta_value(key, value)
 
+    for key, value in arrays.items():
+        if value.dtype == object:
+            raise TypeError(f"refusing to save object array {key!r}")
+    # Serialise everything in memory first, so bad data never leaves a half-updated frame;
+    # then each file is replaced atomically, the npz last (it marks the frame done).
+    payloads = []
     if result.faces is not None:
-        write_mesh_ply(mesh_path(out, rec, frame, person), arrays["vertices"], arrays["faces"])
+        payloads.append((mesh_path(out, rec, frame, person), _ply_bytes(arrays["vertices"], arrays["faces"])))
     if result.prox_params:
-        write_prox_pkl(pkl_path(out, rec, frame, person), result.prox_params)
-    atomic_save_npz(result_path(out, rec, frame, person), **arrays)  # last: marks the frame done
+        payloads.append((pkl_path(out, rec, frame, person), _prox_pkl_bytes(result.prox_params)))
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    payloads.append((result_path(out, rec, frame, person), buffer.getvalue()))
+    for path, data in payloads:
+        with atomic_open(path, "wb") as handle:
+            handle.write(data)
     return True
 
 
@@ -201,18 +211,20 @@ def read_frame_result(path_or_out: str | os.PathLike, rec: str | None = None, fr
     return result
 
 
-def write_mesh_ply(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) -> None:
-    """Binary PLY of a triangle mesh (trimesh export, atomically); vertices in W, metres."""
+def _ply_bytes(vertices: np.ndarray, faces: np.ndarray) -> bytes:
     import trimesh  # imported here: only mesh writing needs it
 
-    mesh = trimesh.Trimesh(np.asarray(vertices, dtype=float), np.asarray(faces), process=False)
-    data = mesh.export(file_type="ply")
+    return trimesh.Trimesh(np.asarray(vertices, dtype=float), np.asarray(faces), process=False).export(file_type="ply")
+
+
+def write_mesh_ply(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Binary PLY of a triangle mesh (trimesh export, atomically); vertices in W, metres."""
+    data = _ply_bytes(vertices, faces)
     with atomic_open(path, "wb") as handle:
         handle.write(data)
 
 
-def write_prox_pkl(path: str | os.PathLike, params: dict[str, np.ndarray]) -> None:
-    """Write PROX's SMPL-X pkl: a dict of float32 arrays with a leading batch dim of 1."""
+def _prox_pkl_bytes(params: dict[str, np.ndarray]) -> bytes:
     unknown = set(params) - set(PROX_PKL_KEYS)
     if unknown:
         raise ValueError(f"unknown PROX pkl keys {sorted(unknown)}; allowed: {PROX_PKL_KEYS}")
@@ -220,8 +232,14 @@ def write_prox_pkl(path: str | os.PathLike, params: dict[str, np.ndarray]) -> No
     for key, value in params.items():
         arr = np.asarray(value, dtype=np.float32)
         out[key] = arr if arr.ndim >= 2 and arr.shape[0] == 1 else arr[None]
+    return pickle.dumps(out, protocol=4)
+
+
+def write_prox_pkl(path: str | os.PathLike, params: dict[str, np.ndarray]) -> None:
+    """Write PROX's SMPL-X pkl: a dict of float32 arrays with a leading batch dim of 1 (atomically)."""
+    data = _prox_pkl_bytes(params)
     with atomic_open(path, "wb") as handle:
-        pickle.dump(out, handle, protocol=4)
+        handle.write(data)
 
 
 class _NumpyOnlyUnpickler(pickle.Unpickler):
