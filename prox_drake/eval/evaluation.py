@@ -136,7 +136,7 @@ def evaluate_frame(pred: FrameResult, gt: GroundTruth, sdf: M.SDF | None = None,
         pen = M.penetration(vertices, sdf)
         out["pen_mean_mm"], out["pen_max_mm"], out["pen_deep"] = pen["mean_depth_mm"], pen["max_depth_mm"], pen["deep"]
         if same_mesh:
-            labels = gt.contact if gt.contact is not None else np.asarray(sdf(gt.vertices)) < contact_threshold
+            labels = gt.contact if gt.contact is not None else M.sdf_values(sdf, gt.vertices) < contact_threshold
             out.update(M.contact_scores(vertices, labels, sdf, contact_threshold))
     if notes:
         out["notes"] = notes

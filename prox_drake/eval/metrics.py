@@ -27,6 +27,18 @@ CONTACT_THRESHOLD = 0.02  # m
 DEEP_PENETRATION = 0.01  # m
 
 
+def sdf_values(sdf: SDF, points: np.ndarray) -> np.ndarray:
+    """(N,) signed distances of (N, 3) points; accepts an sdf returning (values, gradients) too."""
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    values = sdf(points)
+    if isinstance(values, tuple):  # e.g. an SDF that also returns its gradient
+        values = values[0]
+    values = np.asarray(values, dtype=float).ravel()
+    if values.shape != (len(points),):
+        raise ValueError(f"sdf returned {values.shape} values for {len(points)} points")
+    return values
+
+
 def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> tuple[float, np.ndarray, np.ndarray]:
     """Similarity (s, R, t) minimising sum |dst_i - (s R src_i + t)|^2.
 
@@ -101,7 +113,7 @@ def penetration(vertices_W: np.ndarray, sdf: SDF, deep: float = DEEP_PENETRATION
         ``mean_depth_mm`` (mean -sdf over penetrating vertices, 0 if none), ``max_depth_mm``,
         ``share_vertices`` (fraction with sdf < 0), ``deep`` (bool: any vertex deeper than ``deep`` m).
     """
-    d = np.asarray(sdf(np.asarray(vertices_W, dtype=float)), dtype=float).ravel()
+    d = sdf_values(sdf, vertices_W)
     inside = d < 0
     depth = -d[inside]
     max_depth = float(depth.max()) if depth.size else 0.0
@@ -128,7 +140,7 @@ def contact_scores(pred_vertices_W: np.ndarray, gt_contact: np.ndarray, sdf: SDF
         whose GT counterpart is not in contact (None if nothing is predicted in contact).
     """
     gt_contact = np.asarray(gt_contact, dtype=bool).ravel()
-    d = np.asarray(sdf(np.asarray(pred_vertices_W, dtype=float)), dtype=float).ravel()
+    d = sdf_values(sdf, pred_vertices_W)
     if d.shape != gt_contact.shape:
         raise ValueError(f"{d.size} predicted vertices but {gt_contact.size} contact labels")
     pred_contact = d < threshold
@@ -156,7 +168,7 @@ def jitter(joints: np.ndarray, fps: float = 30.0) -> float | None:
 def contact_from_sdf(points: np.ndarray, sdf: SDF, threshold: float = CONTACT_THRESHOLD) -> np.ndarray:
     """(T, F) bool: point is within ``threshold`` of the scene below it (sdf < threshold)."""
     points = np.asarray(points, dtype=float)
-    return (np.asarray(sdf(points.reshape(-1, 3)), dtype=float) < threshold).reshape(points.shape[:2])
+    return (sdf_values(sdf, points) < threshold).reshape(points.shape[:2])
 
 
 def foot_skating(points: np.ndarray, fps: float = 30.0, contact: np.ndarray | None = None,

@@ -58,6 +58,7 @@ class ProxDataset:
         self.flip = flip
         self.strict_calibration = strict_calibration
         self._calib: dict[str, CameraCalibration] = {}
+        self._image_size: dict[str, tuple[int, int]] = {}
 
     # -- layout ---------------------------------------------------------------------------
     @property
@@ -133,6 +134,11 @@ class ProxDataset:
 
     def image_size(self, scene: str) -> tuple[int, int]:
         """(width, height) of the first Color image of any recording of ``scene``, else 1920x1080."""
+        if scene not in self._image_size:
+            self._image_size[scene] = self._find_image_size(scene)
+        return self._image_size[scene]
+
+    def _find_image_size(self, scene: str) -> tuple[int, int]:
         for rec in self.recordings():
             if scene_of(rec) != scene:
                 continue
