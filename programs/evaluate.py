@@ -4,6 +4,7 @@ contact, jitter and foot skating.
 Usage:
     python programs/evaluate.py --dataset DIR --results OUT [--results OUT2 ...]
         [--method NAME ...] --json FILE [--no-scene] [--fps 30]
+    (--results A B --method a b also works)
 
 Ground truth is read from DIR/ground_truth/<rec>/<frame>.npz, results from
 OUT/<rec>/results/<frame>/000.npz.  Writes the full report (summary, per frame, per
@@ -27,8 +28,10 @@ from prox_drake.paths import atomic_write_json  # noqa: E402
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--dataset", required=True, type=Path, help="dataset folder (with ground_truth/, sdf/)")
-    parser.add_argument("--results", required=True, action="append", type=Path, help="results folder (repeatable)")
-    parser.add_argument("--method", action="append", default=None, help="display name per --results (repeatable)")
+    parser.add_argument("--results", required=True, action="extend", nargs="+", type=Path,
+                        help="results folder(s); repeatable")
+    parser.add_argument("--method", action="extend", nargs="+", default=None,
+                        help="display name per --results folder, in order (default: folder names)")
     parser.add_argument("--json", required=True, type=Path, help="output report JSON")
     parser.add_argument("--no-scene", action="store_true", help="skip SDF-based metrics (penetration, contact)")
     parser.add_argument("--fps", type=float, default=30.0, help="frame rate of the recordings (default 30)")

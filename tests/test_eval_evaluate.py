@@ -109,6 +109,10 @@ def test_program_end_to_end(tmp_path):
     lines = proc.stdout.strip().splitlines()
     assert lines[0].startswith("| method | frames | PJE mm")
     assert lines[2].startswith("| offset | 4 | 10.0 | 10.0 |") and lines[3].startswith("| sliding | 5 | 30.0 |")
+    # Several folders after one flag, default names = folder names.
+    proc = _run("--dataset", tmp_path / "data", "--results", tmp_path / "a", tmp_path / "b", "--json", out, "--no-scene")
+    assert proc.returncode == 0, proc.stderr
+    assert list(json.loads(out.read_text())["methods"]) == ["a", "b"]
 
 
 @pytest.mark.parametrize("case", ["no_ground_truth", "name_count", "scene_missing"])

@@ -195,6 +195,14 @@ def _mean(values) -> float | None:
     return float(np.mean(values)) if values else None
 
 
+def _pooled(sequences: dict, key: str) -> float | None:
+    """Sample-weighted mean of a per-recording metric (None if no recording has it)."""
+    usable = [s for s in sequences.values() if s[key] is not None and s[f"{key}_samples"] > 0]
+    if not usable:
+        return None
+    return sum(s[key] * s[f"{key}_samples"] for s in usable) / sum(s[f"{key}_samples"] for s in usable)
+
+
 def evaluate_method(dataset_dir: str | Path, results_dir: str | Path,
                     sdf_for_scene: Callable[[str], M.SDF] | None = None, fps: float = 30.0) -> dict:
     """Evaluate one results folder.
@@ -244,11 +252,6 @@ def evaluate_method(dataset_dir: str | Path, results_dir: str | Path,
         if frames:
             sequences[rec] = sequence_metrics(preds, gts, frames, fps, sdf)
     rows = [r for rec in per_frame.values() for r in rec.values()]
-    pooled = lambda key: (  # noqa: E731  sample-weighted mean over recordings
-        sum(s[key] * s[f"{key}_samples"] for s in sequences.values() if s[key] is not None)
-        / max(sum(s[f"{key}_samples"] for s in sequences.values() if s[key] is not None), 1)
-        if any(s[key] is not None for s in sequences.values()) else None
-    )
     pen_rows = [r for r in rows if r["pen_max_mm"] is not None]
     summary = {
         "n_frames": len(rows),
@@ -258,8 +261,8 @@ def evaluate_method(dataset_dir: str | Path, results_dir: str | Path,
                                                           "contact_recall", "false_contact")},
         "pen_max_mm": max((r["pen_max_mm"] for r in pen_rows), default=None),
         "pen_deep_share": float(np.mean([r["pen_deep"] for r in pen_rows])) if pen_rows else None,
-        "jitter": pooled("jitter"),
-        "skating": pooled("skating"),
+        "jitter": _pooled(sequences, "jitter"),
+        "skating": _pooled(sequences, "skating"),
     }
     return {"summary": summary, "per_frame": per_frame, "sequences": sequences, "missing": missing, "errors": errors}
 
