@@ -79,6 +79,8 @@ def _good_calibration() -> dict:
         (lambda d: d.update(k=[0.1, 0.2, 0.3]), "3 coefficients"),
         (lambda d: d.update(c=[float("nan"), 1.0]), "NaN"),
         (lambda d: d.update(f=[-1.0, 1.0]), "positive"),
+        (lambda d: d.update(R=[0.0, 0.0]), "key 'R' has shape (2,)"),
+        (lambda d: d.update(R=np.diag([1.0, 1.0, -1.0]).tolist()), "non-matching calibration: R/T"),
     ],
 )
 def test_malformed_calibration_names_the_file(tmp_path, edit, message):
@@ -118,3 +120,10 @@ def test_malformed_cam2world_names_the_file(tmp_path, content, message):
     with pytest.raises(InputError) as info:
         read_cam2world(path)
     assert str(path) in str(info.value) and message in str(info.value)
+
+
+def test_rotation_matrix_R_is_accepted(tmp_path):
+    data = _good_calibration()
+    data["R"] = np.eye(3).tolist()
+    (tmp_path / "Color.json").write_text(json.dumps(data))
+    assert np.array_equal(read_calibration(tmp_path / "Color.json").R_XD, np.eye(3))

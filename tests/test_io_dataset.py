@@ -55,7 +55,7 @@ def test_frames_fall_back_to_color_images(dataset):
         path.unlink()
     (dataset.root / "keypoints" / REC).rmdir()
     assert dataset.frames(REC) == FRAMES
-    with pytest.raises(InputError, match="neither keypoints"):
+    with pytest.raises(InputError, match="has no frames"):
         dataset.frames("N3Office_99999_01")
 
 

@@ -149,9 +149,16 @@ def read_calibration(path: str | os.PathLike, strict: bool = True) -> CameraCali
         raise InputError(path, "view_mtx[:, :3] is not a rotation matrix")
     calib.view_mtx = view
     if strict and ("R" in data or "T" in data):
-        R = _array(path, data, "R", (3,))
-        T = _array(path, data, "T", (3,))
-        R_rod = cv2.Rodrigues(R.reshape(3, 1))[0]
+        R = _array(path, data, "R")
+        T = _array(path, data, "T").ravel()
+        if R.size == 3:
+            R_rod = cv2.Rodrigues(R.reshape(3, 1))[0]
+        elif R.shape == (3, 3):  # cv2.projectPoints also takes a rotation matrix
+            R_rod = R
+        else:
+            raise InputError(path, f"key 'R' has shape {R.shape}, expected a Rodrigues 3-vector or 3x3")
+        if T.shape != (3,):
+            raise InputError(path, f"key 'T' has shape {T.shape}, expected (3,)")
         if np.abs(R_rod - R_view).max() > _ROTATION_TOL or np.abs(T - view[:, 3]).max() > _TRANSLATION_TOL:
             raise InputError(
                 path,

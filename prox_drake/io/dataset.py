@@ -12,8 +12,8 @@
 
 Recording names are ``Scene_Subject_Seq``; the scene is ``rec.split('_')[0]``.  Frame names
 (``s001_frame_00001__00.00.00.033``; the timestamps differ per recording) are always
-globbed and sorted, never constructed: from ``keypoints/<rec>/`` if that folder exists,
-else from ``recordings/<rec>/Color/``.  ``X_WC`` is built here and nowhere else.
+globbed and sorted, never constructed: from ``keypoints/<rec>/*_keypoints.json`` if there
+are any, else from ``recordings/<rec>/Color/*.jpg``.  ``X_WC`` is built here and nowhere else.
 """
 
 from __future__ import annotations
@@ -118,12 +118,14 @@ class ProxDataset:
     def frames(self, rec: str) -> list[str]:
         """Sorted frame names of a recording (see module docstring for the source)."""
         kp_dir = self.root / "keypoints" / rec
-        if kp_dir.is_dir():
-            return sorted(p.name[: -len(KEYPOINT_SUFFIX)] for p in kp_dir.glob(f"*{KEYPOINT_SUFFIX}"))
+        names = sorted(p.name[: -len(KEYPOINT_SUFFIX)] for p in kp_dir.glob(f"*{KEYPOINT_SUFFIX}"))
+        if names:
+            return names
         color_dir = self.recording_dir(rec) / "Color"
-        if color_dir.is_dir():
-            return sorted(p.stem for p in color_dir.glob("*.jpg"))
-        raise InputError(kp_dir, f"recording {rec!r} has neither keypoints/{rec}/ nor recordings/{rec}/Color/")
+        names = sorted(p.stem for p in color_dir.glob("*.jpg"))
+        if names:
+            return names
+        raise InputError(kp_dir, f"recording {rec!r} has no frames (no keypoints/{rec}/*{KEYPOINT_SUFFIX}, no recordings/{rec}/Color/*.jpg)")
 
     # -- camera ---------------------------------------------------------------------------
     def calibration(self, name: str) -> CameraCalibration:
