@@ -1,6 +1,6 @@
 """Body models: one numpy LBS core with analytic Jacobians, ANNY (default) and SMPL-X backends."""
 
-from prox_drake.body.layout import FitLayout, LayoutSpec
+from prox_drake.body.layout import FitLayout, LayoutSpec, default_layout_spec
 from prox_drake.body.model import BODY25_NAMES, CONTACT_PARTS, BodyModel, BodyOutput, BodyParams
 
 
@@ -26,6 +26,6 @@ def load_body_model(name: str = "anny", model_path=None, **kwargs) -> BodyModel:
 
 
 __all__ = [
-    "BODY25_NAMES", "CONTACT_PARTS", "BodyModel", "BodyOutput", "BodyParams", "FitLayout", "LayoutSpec",
+    "BODY25_NAMES", "CONTACT_PARTS", "BodyModel", "BodyOutput", "BodyParams", "FitLayout", "LayoutSpec", "default_layout_spec",
     "load_body_model",
 ]  # fmt: skip

@@ -250,6 +250,8 @@ class AnnyModel(BodyModel):
         self.shape_names = SHAPE_NAMES
         self.hand_presets = {str(n): a[f"hand_preset_{n}"].astype(float) for n in a["hand_preset_names"]}
         self.surface_ids = np.arange(FIRST_NON_BODY_VERTEX)
+        self.body_joints = BODY_JOINTS
+        self.twist_segments = TWIST_SEGMENTS
         self._setup_tree()
         self._keypoints: lbs.PointSet | None = None
         from prox_drake.body import contact, limits  # noqa: PLC0415 (avoid import cycle)
@@ -326,3 +328,15 @@ def load_anny() -> AnnyModel:
     if _MODEL is None:
         _MODEL = AnnyModel()
     return _MODEL
+
+
+# 25 ball joints of a PROX/SMPL-like body fit (pose-array names in body-models' notes §1.3).
+BODY_JOINTS = (
+    "spine05", "spine04", "spine03", "spine02", "spine01", "neck01", "neck02", "neck03", "head",
+    "clavicle.L", "clavicle.R", "shoulder01.L", "shoulder01.R", "upperarm01.L", "upperarm01.R",
+    "lowerarm01.L", "lowerarm01.R", "wrist.L", "wrist.R", "upperleg01.L", "upperleg01.R",
+    "lowerleg01.L", "lowerleg01.R", "foot.L", "foot.R",
+)  # fmt: skip
+# In-line limb segments: twist about the bone only, when enabled.
+TWIST_SEGMENTS = tuple(f"{s}.{side}" for s in ("upperarm02", "lowerarm02", "upperleg02", "lowerleg02")
+                       for side in ("L", "R"))

@@ -9,7 +9,7 @@ ANNY's bone axis, ...).  Every other joint keeps the value of a base ``BodyParam
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -137,3 +137,12 @@ class FitLayout:
     def variables_of(self, prefix: str) -> np.ndarray:
         """Indices of x whose names start with ``prefix`` (e.g. ``"pose."``)."""
         return np.array([i for i, n in enumerate(self.names) if n.startswith(prefix)], dtype=int)
+
+
+def default_layout_spec(model: BodyModel, free_shape: bool = False, twist_segments: bool = False) -> LayoutSpec:
+    """The standard body fit: global rotation + translation, the model's body ball joints,
+    optionally twist-only in-line segments and all shape values."""
+    joints = tuple((name, "xyz") for name in model.body_joints)
+    if twist_segments:
+        joints += tuple((name, "y") for name in model.twist_segments)
+    return LayoutSpec(joints=joints, free_shape=tuple(range(model.n_shape)) if free_shape else ())
