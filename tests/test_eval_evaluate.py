@@ -64,6 +64,7 @@ def test_library_with_a_fake_floor_sdf(tmp_path):
     assert s["v2v"] == pytest.approx(s["pje"])
     assert s["p_pje"] == pytest.approx(0.0, abs=1e-6) and s["p_v2v"] == pytest.approx(0.0, abs=1e-6)
     assert s["jitter"] == pytest.approx(0.0, abs=1e-9)  # constant velocity
+    assert s["gt_jitter"] == pytest.approx(0.0, abs=1e-9)  # standing still
     assert s["skating"] == pytest.approx(0.01 * 30)  # feet slide 1 cm per frame at 30 fps
     assert s["pen_max_mm"] == 0.0 and s["pen_deep_share"] == 0.0
     assert s["contact_recall"] == 1.0 and s["false_contact"] == 0.0

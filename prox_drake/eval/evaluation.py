@@ -15,7 +15,7 @@ Choices (documented here because they change the numbers):
   ``contact`` array, or, if absent, GT vertices with sdf < 2 cm.
 * Sequences: frames are split into runs of consecutive frame numbers (``frame_<N>`` in
   the name, the smallest gap being one step); h = step / fps.  Jitter uses the predicted
-  BODY_25 keypoints (else joints).  Foot skating uses the predicted BODY_25 foot keypoints
+  BODY_25 keypoints (else joints); ``gt_jitter`` is the same for the ground truth.  Foot skating uses the predicted BODY_25 foot keypoints
   (big toe, small toe, heel, both feet); a foot keypoint is in contact when the GT vertex
   nearest to the GT keypoint is labelled contact, or without labels when the GT keypoint
   has sdf < 2 cm; with neither, skating is not computed.
@@ -52,6 +52,7 @@ SUMMARY_COLUMNS = (
     ("contact_recall", "contact", "{:.2f}"),
     ("false_contact", "false contact", "{:.2f}"),
     ("jitter", "jitter m/s²", "{:.2f}"),
+    ("gt_jitter", "GT jitter m/s²", "{:.2f}"),
     ("skating", "skating m/s", "{:.3f}"),
 )
 
@@ -164,14 +165,18 @@ def sequence_metrics(preds: list[FrameResult], gts: list[GroundTruth], frames: l
     """Jitter and foot skating of one recording, with sample counts for pooling."""
     runs, step = consecutive_runs(frames)
     rate = fps / step  # samples per second of the evaluated frames
-    jit_sum = jit_n = skate_sum = skate_n = 0.0
+    jit_sum = jit_n = gt_jit_sum = skate_sum = skate_n = 0.0
     for run in runs:
         p = [preds[i] for i in run]
-        use_kp = all(x.keypoints is not None and len(x.keypoints) == 25 for x in p)
+        g = [gts[i] for i in run]
+        use_kp = all(x.keypoints is not None and len(x.keypoints) == 25 for x in p + g)
         J = np.stack([x.keypoints if use_kp else x.joints for x in p]).astype(float)
         if len(run) >= 3:
-            jit_sum += M.jitter(J, rate) * (len(run) - 2) * J.shape[1]
-            jit_n += (len(run) - 2) * J.shape[1]
+            n = (len(run) - 2) * J.shape[1]
+            jit_sum += M.jitter(J, rate) * n
+            # The ground truth's own acceleration: the floor a smooth prediction cannot beat.
+            gt_jit_sum += M.jitter(np.stack([x.keypoints if use_kp else x.joints for x in g]), rate) * n
+            jit_n += n
         if len(run) >= 2 and use_kp:
             contact = _foot_contact([gts[i] for i in run], sdf, threshold)
             if contact is not None:
@@ -183,6 +188,8 @@ def sequence_metrics(preds: list[FrameResult], gts: list[GroundTruth], frames: l
     return {
         "jitter": jit_sum / jit_n if jit_n else None,
         "jitter_samples": int(jit_n),
+        "gt_jitter": gt_jit_sum / jit_n if jit_n else None,
+        "gt_jitter_samples": int(jit_n),
         "skating": skate_sum / skate_n if skate_n else None,
         "skating_samples": int(skate_n),
         "runs": len(runs),
@@ -262,6 +269,7 @@ def evaluate_method(dataset_dir: str | Path, results_dir: str | Path,
         "pen_max_mm": max((r["pen_max_mm"] for r in pen_rows), default=None),
         "pen_deep_share": float(np.mean([r["pen_deep"] for r in pen_rows])) if pen_rows else None,
         "jitter": _pooled(sequences, "jitter"),
+        "gt_jitter": _pooled(sequences, "gt_jitter"),
         "skating": _pooled(sequences, "skating"),
     }
     return {"summary": summary, "per_frame": per_frame, "sequences": sequences, "missing": missing, "errors": errors}
