@@ -133,3 +133,23 @@ def test_program_errors_are_one_line(tmp_path, case):
     assert not (tmp_path / "r.json").exists()
     if case == "no_ground_truth":
         assert "ground_truth" in proc.stderr
+
+
+def test_with_the_scene_modules_sdf_grid(tmp_path):
+    """Integration with prox_drake.scene.SDFGrid.load_prox (skipped while that module is absent)."""
+    scene = pytest.importorskip("prox_drake.scene")
+    if not hasattr(scene, "SDFGrid"):
+        pytest.skip("prox_drake.scene.SDFGrid not available yet")
+    from prox_drake.eval.evaluation import evaluate
+
+    make_dataset(tmp_path / "data")
+    make_results(tmp_path / "sunk", offset=(0.0, 0.0, -0.02))
+    # A floor z = 0 as a PROX SDF: values[i, j, k] = z_k on 4 corner samples per axis (exact for a plane).
+    sdf_dir = tmp_path / "data" / "sdf"
+    sdf_dir.mkdir()
+    z = np.linspace(-0.5, 2.5, 4)
+    np.save(sdf_dir / "Lab_sdf.npy", np.broadcast_to(z, (4, 4, 4)).astype(np.float32).ravel())
+    (sdf_dir / "Lab.json").write_text(json.dumps({"min": [-1, -1, -0.5], "max": [1, 1, 2.5], "dim": 4}))
+    report = evaluate(tmp_path / "data", {"sunk": tmp_path / "sunk"}, use_scene=True)
+    s = report["methods"]["sunk"]["summary"]
+    assert s["pen_max_mm"] == pytest.approx(20.0, abs=1e-4) and s["pen_deep_share"] == 1.0

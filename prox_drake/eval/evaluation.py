@@ -61,7 +61,7 @@ def sdf_callable(grid) -> M.SDF:
     """Turn an SDF object into ``sdf(p_W (N, 3)) -> (N,)`` (callable, or a known method)."""
     if callable(grid):
         return grid
-    for name in ("distance", "signed_distance", "sdf", "value", "evaluate", "query", "__call__"):
+    for name in ("query", "distance", "signed_distance", "value", "evaluate"):  # SDFGrid.query first
         method = getattr(grid, name, None)
         if callable(method):
             return method
