@@ -1,0 +1,61 @@
+"""The scene layer: scan mesh, signed distance field (PROX format) and exact surface queries.
+
+Frames: everything is in W, the scene/world frame of the scan (metres; z-up for PROX).
+Sign convention (PROX Eq. 6): positive in free space, negative behind surfaces.
+Sample positions of :class:`SDFGrid`: voxel corners (align_corners=True), see ``sdf.py``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import trimesh
+
+from .mesh import load_scene_mesh, validate_mesh
+from .sdf import SDFGrid
+from .surface import SceneSurface
+
+__all__ = ["Scene", "SDFGrid", "SceneSurface", "load_scene_mesh", "validate_mesh"]
+
+
+@dataclass
+class Scene:
+    """A scene bundle.
+
+    Attributes:
+        name: scene name (PROX: e.g. "N3OpenArea").
+        mesh: the scan (W, metres).
+        sdf: its signed distance grid.
+        surface: exact closest-point queries on ``mesh``.
+    """
+
+    name: str
+    mesh: trimesh.Trimesh
+    sdf: SDFGrid
+    surface: SceneSurface
+
+    @classmethod
+    def load(
+        cls,
+        mesh_path: str | os.PathLike,
+        sdf_dir: str | os.PathLike | None = None,
+        scene_name: str | None = None,
+        dim: int = 256,
+        padding: float = 0.5,
+        progress: bool = True,
+    ) -> "Scene":
+        """Load a scene mesh and its SDF.
+
+        Uses PROX's ``<sdf_dir>/<scene_name>.json`` + ``_sdf.npy`` when ``sdf_dir`` is given and
+        the json exists; otherwise builds the grid (``dim``, ``padding``) or takes it from the
+        cache.  ``scene_name`` defaults to the mesh file stem.
+        """
+        mesh = load_scene_mesh(mesh_path)
+        name = scene_name or Path(mesh_path).stem
+        if sdf_dir is not None and (Path(sdf_dir) / f"{name}.json").is_file():
+            sdf = SDFGrid.load_prox(sdf_dir, name)
+        else:
+            sdf = SDFGrid.from_mesh(mesh, dim=dim, padding=padding, progress=progress, cache=True)
+        return cls(name, mesh, sdf, SceneSurface(mesh))

@@ -100,11 +100,10 @@ def build_sdf_grid(
         for s in range(0, len(ids), QUERY_CHUNK):
             sl = slice(s, s + QUERY_CHUNK)
             d, C, N = sdf.signed(lo + pos(ijk[sl]))
-            newly = ~np.isfinite(val[ids[sl]])
             val[ids[sl]] = d
             Cst[ids[sl]] = C - lo
             Nst[ids[sl]] = N
-            bar.update(int(newly.sum()))
+            bar.set(val)
         is_exact[ids] = True
         stats["exact_queries"] += len(ids)
 
@@ -181,9 +180,8 @@ def _try_accept(cells, h, corners, sp, tol, M, val, is_exact, Cst, Nst, flat, ba
             nid = flat(cells[good][:, None, :] + o[None])  # (g, k)
             v = (best[ok] * sgn[good, :1]).astype(np.float64)
             free = ~is_exact[nid]
-            newly = free & ~np.isfinite(val[nid])
             val[nid[free]] = v[free]
-            bar.update(int(newly.sum()))
+            bar.set(val)
     return cells[~accepted]
 
 
@@ -198,6 +196,11 @@ class _Bar:
     def update(self, n: int) -> None:
         if self.bar is not None and n:
             self.bar.update(n)
+
+    def set(self, val: np.ndarray) -> None:
+        """Show the number of filled (non-NaN) nodes of ``val``."""
+        if self.bar is not None:
+            self.bar.update(int(np.count_nonzero(~np.isnan(val))) - self.bar.n)
 
     def close(self) -> None:
         if self.bar is not None:
