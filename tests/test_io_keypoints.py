@@ -116,3 +116,9 @@ def test_writer_rejects_wrong_shapes(tmp_path):
     with pytest.raises(ValueError, match="body"):
         write_openpose_json(tmp_path / "x.json", [Keypoints2D(body=np.zeros((24, 3)))])
     assert not (tmp_path / "x.json").exists()
+
+
+def test_old_openpose_keys_without_2d_suffix(tmp_path):
+    path = _write(tmp_path / "old_keypoints.json", [{"pose_keypoints": [5.0, 6.0, 0.5] * 25, "hand_left_keypoints": [1.0] * 63}])
+    kp = read_openpose_json(path)
+    assert kp.body[3].tolist() == [5.0, 6.0, 0.5] and kp.left_hand[0, 2] == 1.0

@@ -78,7 +78,8 @@ class Keypoints2D:
 
 def _parse_part(path, person: dict, index: int, name: str) -> np.ndarray:
     key, n = _PARTS[name]
-    raw = person.get(key)
+    # OpenPose < 1.2 wrote the same arrays without the "_2d" suffix.
+    raw = person.get(key, person.get(key[: -len("_2d")]))
     if raw is None or (isinstance(raw, list) and len(raw) == 0):
         if name == "body":
             raise InputError(path, f"people[{index}] has no {key!r}")
