@@ -46,7 +46,9 @@ def box_parts(lo, hi, spacing: float, inward: bool = False, skip=(), keep=None) 
 
     Normals point outward (``inward=False``: a solid object) or into the box (a room).
     ``skip`` lists sides to leave out, named "-x", "+x", "-y", "+y", "-z", "+z".
-    ``keep`` maps a side name to a cell filter for :func:`grid_quad` (holes).
+    ``keep`` maps a side name to a cell filter ``keep(s, t) -> mask`` (holes), where s and t in
+    [0, 1] run along the side's two in-plane axes in cyclic order after the normal axis
+    (x side: y, z; y side: z, x; z side: x, y), whatever the orientation.
     """
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     ext = hi - lo
@@ -105,35 +107,51 @@ class SyntheticRoom:
 def scan_like_room(spacing: float = 0.1, noise: float = 0.0, seed: int = 0) -> SyntheticRoom:
     """A room without ceiling, with a window hole in the +x wall and furniture standing in the floor.
 
-    Room interior: [0, 5] x [0, 4] x [0, 2.6].  Furniture: a cabinet, a sofa-like block and a
-    table made of 5 boxes (top + 4 legs) whose legs pierce the floor and the top.  Every
-    piece is a separate grid (triangle soup).  ``spacing`` (m) sets the triangle size, so the
-    face count grows like 1/spacing^2 (spacing 0.02 gives ~ 300k faces).  ``noise`` (m) adds
-    a uniform random offset to every vertex (scanner noise); keep it well under the
-    sampling margin used with the ground truth.
+    Room interior: [0, 5] x [0, 4] x [0, 2.6].  Furniture (disjoint solids): a cabinet, a sofa
+    block, a side block and a table made of 5 boxes (top + 4 legs; the legs pierce the top).
+    All furniture sinks 5 cm below the floor plane, intersecting it; as in a real scan the floor
+    is not captured under the furniture (floor cells whose centre lies in a footprint are
+    missing).  Every box side, wall and the floor is a separate grid (a triangle soup of
+    pieces whose seam vertices coincide but are not shared).  ``spacing`` (m) sets the triangle
+    size, so the face count grows like 1/spacing^2 (0.028 gives ~ 220k faces).  ``noise`` (m)
+    moves every distinct vertex *position* by a uniform random offset (scanner noise; coincident
+    seam vertices move together, so seams stay closed as in a connected scan).
     """
     room_lo, room_hi = np.array([0.0, 0.0, 0.0]), np.array([5.0, 4.0, 2.6])
     win_lo, win_hi = np.array([5.0, 1.2, 0.9]), np.array([5.0, 2.6, 1.9])
 
-    def window(s, t):  # +x wall, inward: after the swap s runs along z, t along y
-        y = room_lo[1] + t * (room_hi[1] - room_lo[1])
-        z = room_lo[2] + s * (room_hi[2] - room_lo[2])
+    def window(s, t):  # +x wall: s runs along y, t along z
+        y = room_lo[1] + s * (room_hi[1] - room_lo[1])
+        z = room_lo[2] + t * (room_hi[2] - room_lo[2])
         return ~((y > win_lo[1]) & (y < win_hi[1]) & (z > win_lo[2]) & (z < win_hi[2]))
 
-    parts = box_parts(room_lo, room_hi, spacing, inward=True, skip=("+z",), keep={"+x": window})
     solids = [
-        (np.array([0.3, 3.2, -0.05]), np.array([1.5, 3.8, 1.9])),  # cabinet, sunk into the floor
+        (np.array([0.3, 3.2, -0.05]), np.array([1.5, 3.8, 1.9])),  # cabinet
         (np.array([2.0, 0.3, -0.05]), np.array([4.0, 1.2, 0.45])),  # sofa block
-        (np.array([1.6, 0.35, 0.45]), np.array([2.2, 1.2, 0.9])),  # armrest block overlapping the sofa
+        (np.array([0.8, 0.4, -0.05]), np.array([1.5, 1.1, 0.9])),  # side block
     ]
     table_lo, table_hi = np.array([2.4, 2.0, 0.7]), np.array([3.8, 3.0, 0.76])
-    solids.append((table_lo, table_hi))
+    table = [(table_lo, table_hi)]
     for cx, cy in ((2.5, 2.1), (3.7, 2.1), (2.5, 2.9), (3.7, 2.9)):
-        solids.append((np.array([cx - 0.04, cy - 0.04, -0.05]), np.array([cx + 0.04, cy + 0.04, 0.74])))
+        table.append((np.array([cx - 0.04, cy - 0.04, -0.05]), np.array([cx + 0.04, cy + 0.04, 0.74])))
+    solids += table
+
+    def floor(s, t):  # -z side: s runs along x, t along y
+        x = room_lo[0] + s * (room_hi[0] - room_lo[0])
+        y = room_lo[1] + t * (room_hi[1] - room_lo[1])
+        hole = np.zeros(np.shape(x), dtype=bool)
+        for lo, hi in solids:
+            if lo[2] < room_lo[2]:
+                hole |= (x > lo[0]) & (x < hi[0]) & (y > lo[1]) & (y < hi[1])
+        return ~hole
+
+    parts = box_parts(room_lo, room_hi, spacing, inward=True, skip=("+z",), keep={"+x": window, "-z": floor})
     for lo, hi in solids:
         parts += box_parts(lo, hi, spacing)
     mesh = soup(parts)
     if noise > 0:
         rng = np.random.default_rng(seed)
-        mesh.vertices = mesh.vertices + rng.uniform(-noise, noise, mesh.vertices.shape)
+        _, inv = np.unique(np.round(mesh.vertices, 9), axis=0, return_inverse=True)
+        offsets = rng.uniform(-noise, noise, (inv.max() + 1, 3))
+        mesh.vertices = mesh.vertices + offsets[inv.ravel()]
     return SyntheticRoom(mesh, room_lo, room_hi, solids, (win_lo, win_hi))
