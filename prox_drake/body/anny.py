@@ -251,6 +251,8 @@ class AnnyModel(BodyModel):
         self.hand_presets = {str(n): a[f"hand_preset_{n}"].astype(float) for n in a["hand_preset_names"]}
         self.surface_ids = np.arange(FIRST_NON_BODY_VERTEX)
         self.body_joints = BODY_JOINTS
+        # Body-frame directions of the subject's left, forward (facing) and up.
+        self.body_left, self.body_forward, self.body_up = np.eye(3)[0], -np.eye(3)[1], np.eye(3)[2]
         self.twist_segments = TWIST_SEGMENTS
         self._setup_tree()
         self._keypoints: lbs.PointSet | None = None

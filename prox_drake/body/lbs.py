@@ -170,6 +170,7 @@ class PointSet:
         P0: (N, Ks, 3) rest positions at the template (Ks = 1 for mesh vertices, K otherwise).
         basis: (C, N, Ks, 3) shape-coefficient basis of the rest positions, or None.
         name: label for caches and messages.
+        ids: (N,) mesh vertex ids when the points are mesh vertices, else None.
     """
 
     idx: np.ndarray
@@ -177,6 +178,7 @@ class PointSet:
     P0: np.ndarray
     basis: np.ndarray | None = None
     name: str = ""
+    ids: np.ndarray | None = None
     _cache: dict = field(default_factory=dict, repr=False)
 
     @property

@@ -183,7 +183,7 @@ class BodyModel:
             basis = None if self._vertex_basis is None else self._vertex_basis[:, ids, None, :]
             hit = lbs.PointSet(
                 idx=self._skin_idx[ids], w=self._skin_w[ids], P0=self._template[ids, None, :],
-                basis=basis, name=f"{len(ids)} vertices",
+                basis=basis, name=f"{len(ids)} vertices", ids=ids,
             )
             if len(self._point_sets) > 16:
                 self._point_sets.clear()
@@ -211,19 +211,23 @@ class BodyModel:
     def keypoint_points(self) -> lbs.PointSet:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def evaluate(self, points: lbs.PointSet, params: BodyParams, layout=None, with_jacobian: bool = False):
+    def evaluate(self, points: lbs.PointSet, params: BodyParams, layout=None, with_jacobian: bool = False,
+                 kinematics=None):
         """Positions of ``points`` and, optionally, their Jacobian w.r.t. ``layout``'s vector.
 
         Args:
             points: a PointSet from ``vertex_points`` or ``keypoint_points``.
             params: full parameters (the layout's current values are already in them).
             layout: a ``FitLayout`` (needed with ``with_jacobian``).
+            kinematics: ``(identity, kinematics)`` from ``self.kinematics(params, ...)`` to reuse
+                across point sets evaluated at the same parameters (must carry shape
+                derivatives when the layout frees shape).
 
         Returns:
             x: (N, 3) world positions; with ``with_jacobian`` also J (N, 3, layout.size).
         """
         need_shape = with_jacobian and layout is not None and layout.n_shape_free > 0
-        ident, kin = self.kinematics(params, shape_derivatives=need_shape)
+        ident, kin = kinematics if kinematics is not None else self.kinematics(params, shape_derivatives=need_shape)
         P = points.rest_positions(ident.coeffs)
         x, contrib = lbs.skin(kin, points, P)
         if not with_jacobian:
