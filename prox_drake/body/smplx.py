@@ -197,6 +197,13 @@ def _safe_reconstructor(cls, base, state):
     return object.__new__(cls)
 
 
+def _latin1_bytes(text, encoding="latin1"):
+    """``_codecs.encode`` as Python 3 protocol-2 pickles use it for bytes (latin-1 only)."""
+    if encoding not in ("latin1", "latin-1") or not isinstance(text, str):
+        raise pickle.UnpicklingError(f"refusing _codecs.encode with encoding {encoding!r}")
+    return text.encode("latin1")
+
+
 def _numpy_globals() -> dict[tuple[str, str], object]:
     try:
         from numpy._core import multiarray
@@ -218,6 +225,7 @@ for _mod in ("scipy.sparse.csr", "scipy.sparse._csr"):
     _ALLOWED[(_mod, "csr_array")] = _CsrStandIn
 for _mod in ("copy_reg", "copyreg"):
     _ALLOWED[(_mod, "_reconstructor")] = _safe_reconstructor
+_ALLOWED[("_codecs", "encode")] = _latin1_bytes
 for _mod in ("__builtin__", "builtins"):
     _ALLOWED[(_mod, "object")] = object
 
