@@ -563,7 +563,7 @@ class SmplxModel(BodyModel):
         if hit is None:
             hit = CorrectivePointSet(
                 idx=self._skin_idx[ids], w=self._skin_w[ids], P0=self._template[ids, None, :],
-                basis=self._vertex_basis[:, ids, None, :], name=f"{len(ids)} vertices",
+                basis=self._vertex_basis[:, ids, None, :], name=f"{len(ids)} vertices", ids=ids,
                 posedirs=self._posedirs if every else self._posedirs[ids],  # no 120 MB copy for all
             )
             if len(self._point_sets) > 16:
@@ -632,14 +632,16 @@ class SmplxModel(BodyModel):
         keypoints, _ = lbs.skin(kin, kp, self.rest_positions(kp, ident, kin))
         return BodyOutput(vertices=verts, joints=kin.tF.copy(), keypoints=keypoints)
 
-    def evaluate(self, points: lbs.PointSet, params: BodyParams, layout=None, with_jacobian: bool = False):
+    def evaluate(self, points: lbs.PointSet, params: BodyParams, layout=None, with_jacobian: bool = False,
+                 kinematics=None):
         """Positions of ``points`` (N, 3) and, optionally, their Jacobian (N, 3, layout.size).
 
-        As ``BodyModel.evaluate``, with pose correctives in the rest positions and in the
-        pose Jacobian.
+        As ``BodyModel.evaluate`` (``kinematics`` = ``self.kinematics(params, ...)`` reused
+        across point sets), with pose correctives in the rest positions and in the pose
+        Jacobian.
         """
         need_shape = with_jacobian and layout is not None and layout.n_shape_free > 0
-        ident, kin = self.kinematics(params, shape_derivatives=need_shape)
+        ident, kin = kinematics if kinematics is not None else self.kinematics(params, shape_derivatives=need_shape)
         P = self.rest_positions(points, ident, kin)
         x, contrib = lbs.skin(kin, points, P)
         if not with_jacobian:
@@ -679,10 +681,19 @@ class SmplxModel(BodyModel):
         dR = kin.Rp[a][:, None] @ hat(np.swapaxes(Jr, -1, -2))  # (A, i, 3, 3): R [Jr e_i]x
         D = np.swapaxes(dR.reshape(len(a), 3, 9), -1, -2)  # (A, 9, i)
         N = points.n
-        pdA = pd.reshape(N, 3, N_JOINTS - 1, 9)[:, :, a - 1, :]  # (N, 3, A, 9)
-        dd = np.einsum("ndak,aki->ndai", pdA, D, optimize=True)  # (N, 3, A, 3) rest offset rates
+        key = ("posedirs", a.tobytes())
+        pdA = points._cache.get(key)
+        if pdA is None:  # the active joints' 9 columns per point, gathered once per point set
+            pdA = np.ascontiguousarray(pd.reshape(N, 3, N_JOINTS - 1, 9)[:, :, a - 1, :])  # (N, 3, A, 9)
+            points._cache = {k: v for k, v in points._cache.items() if k[0] != "posedirs"}
+            points._cache[key] = pdA
+        dd = np.einsum("ndak,aki->ndai", pdA, D, optimize=True)  # (N, 3d, A, 3i) rest offset rates
         Aw = np.einsum("nk,nkab->nab", points.w, kin.RG[points.idx])  # blended skinning rotation
-        Jp[:, :, sel, :] += np.einsum("nbd,ndai->nbai", Aw, dd, optimize=True)
+        corr = np.matmul(Aw, dd.reshape(N, 3, -1)).reshape(N, 3, len(a), 3)
+        if np.array_equal(sel, np.arange(sel[0], sel[0] + len(sel))):
+            Jp[:, :, sel[0]:sel[0] + len(sel), :] += corr  # usual case: a slice, no fancy-index copy
+        else:
+            Jp[:, :, sel, :] += corr
         return Jp
 
     def hand_pca_jacobian(self, points: lbs.PointSet, params: BodyParams, side: str) -> tuple[np.ndarray, np.ndarray]:
