@@ -38,7 +38,9 @@ def reference_grid_sample(grid, P):
 
 def test_sample_position_convention_voxel_corners():
     """A plane z = c has SDF z - c (exact, linear): node k must hold z_k - c with corner samples."""
-    grid = SDFGrid.from_mesh(plane_mesh(), dim=33, padding=np.array([0.0, 0.0, 0.7]), progress=False, cache=False)
+    # tol ~ 0 makes every sample exact, so the linear field is reproduced to float precision.
+    grid = SDFGrid.from_mesh(plane_mesh(), dim=33, padding=np.array([0.0, 0.0, 0.7]), progress=False, cache=False,
+                             tol=1e-9)
     z = grid.sample_coords()[2]
     assert z[0] == grid.bbox_min[2] and np.isclose(z[-1], grid.bbox_max[2])
     col = grid.values[16, 16, :]

@@ -14,10 +14,20 @@ exact corner data (|d_c|, closest points C_c, pseudo-normals N_c), all corners o
   ``|d(x)| >= sum_c w_c |d_c| - sum_c w_c |x - c|^2 / (2R)``, with ``R = max_c |d_c| - diag(cell)``.
 
 A cell is accepted when for every node ``U - L <= tol`` (``tol`` = half a voxel diagonal by
-default) and the sign at ``x`` taken from the minimising corner's closest point and
-pseudo-normal equals the corners' common sign; the node then stores ``sign * U``, whose error
-is at most ``U - L <= tol``.  Nodes computed exactly are never overwritten.  Result: exact
-values in a band of a few voxels around the surface, bounded-error values farther out.
+default) and, for every corner c, ``(x - C_c) . N_c`` has the corners' common sign (seen from x,
+each corner's nearest surface puts x on the same side; this guards against the sign-flip
+sheets that open surfaces have in free space).  The node then stores ``sign * U``, whose error
+is at most ``U - L <= tol``.  A rejected cell is split in 8; its new corners are computed
+exactly.  At the last level (2-voxel cells) nodes that pass are kept individually and only the
+others are computed exactly.  Exact nodes are never overwritten.  Result: exact values in a
+band of a few voxels around the surface, bounded-error values farther out.
+
+Sign caveat: the Eq. 6 sign is discontinuous on flip sheets (where two surface pieces facing
+different ways are equally near, e.g. behind an unwelded seam).  A sheet thinner than a coarse
+cell that no corner sees can be missed; on the benchmark scan ~5e-5 of the nodes differ in
+sign from the exact rule, all on such sheets.
+
+Memory: about 34 bytes per node (values, closest points, normals, masks): ~0.6 GB at 256^3.
 """
 
 from __future__ import annotations
@@ -89,11 +99,13 @@ def build_sdf_grid(
 
     mark = np.zeros(M**3, dtype=bool)
 
-    def query(ids: np.ndarray) -> None:
+    def query(ids: np.ndarray, only_unfilled: bool = False) -> None:
         mark[ids] = True
         mark[is_exact] = False
         ids = np.flatnonzero(mark)
         mark[ids] = False
+        if only_unfilled:
+            ids = ids[np.isnan(val[ids])]
         if len(ids) == 0:
             return
         ijk = np.stack(np.unravel_index(ids, (M, M, M)), -1)
@@ -116,12 +128,13 @@ def build_sdf_grid(
     query(flat(np.stack(np.meshgrid(gc, gc, gc, indexing="ij"), -1).reshape(-1, 3)))
 
     while h >= 2 and len(cells):
-        split = _try_accept(cells, h, corners, sp, tol, M, val, is_exact, Cst, Nst, flat, bar)
+        split = _try_accept(cells, h, corners, sp, tol, val, is_exact, Cst, Nst, flat, bar, partial=h == 2)
         if h == 2:
-            # Children are single voxels: every node of a rejected cell is computed exactly.
+            # Children are single voxels: the nodes of rejected cells that did not pass the
+            # per-node test (or were never tested) are computed exactly.
             off = np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(-1, 3)
             for s in range(0, len(split), 20000):
-                query(flat(split[s : s + 20000, None, :] + off[None]).ravel())
+                query(flat(split[s : s + 20000, None, :] + off[None]).ravel(), only_unfilled=True)
             break
         h2 = h // 2
         off = np.stack(np.meshgrid(*[np.arange(0, h + 1, h2)] * 3, indexing="ij"), -1).reshape(-1, 3)
@@ -135,8 +148,12 @@ def build_sdf_grid(
     return out, stats
 
 
-def _try_accept(cells, h, corners, sp, tol, M, val, is_exact, Cst, Nst, flat, bar) -> np.ndarray:
-    """Fill the cells (origins (n, 3), width h) that pass the error test; return the others."""
+def _try_accept(cells, h, corners, sp, tol, val, is_exact, Cst, Nst, flat, bar, partial=False) -> np.ndarray:
+    """Fill the cells (origins (n, 3), width h) that pass the error test; return the others.
+
+    With ``partial``, nodes that pass inside cells that fail are filled too (the caller then
+    computes only the remaining nodes exactly).  Exact nodes are never overwritten.
+    """
     cidx = flat(cells[:, None, :] + h * corners[None])  # (n, 8)
     dc = val[cidx]
     sgn = np.sign(dc)
@@ -149,38 +166,53 @@ def _try_accept(cells, h, corners, sp, tol, M, val, is_exact, Cst, Nst, flat, ba
     W = np.prod(np.where(corners[None, :, :] == 1, t[:, None, :], 1.0 - t[:, None, :]), axis=2)  # (k, 8)
     rel = (h * corners[None, :, :] - o[:, None, :]) * sp  # (k, 8, 3) corner - node, metres
     var = np.einsum("kc,kc->k", W, np.einsum("kci,kci->kc", rel, rel))  # (k,)
-    # Cheap necessary condition: the variance term alone must fit within tol.
-    cand = uniform & (R > 0) & (var.max() / (2 * np.maximum(R, 1e-300)) <= tol)
+    # Cheap necessary condition: the variance term alone must fit within tol (for every node
+    # when whole cells are accepted, for some non-corner node with ``partial``).
+    v_need = np.sort(var)[8] if partial else var.max()
+    cand = uniform & (R > 0) & (v_need / (2 * np.maximum(R, 1e-300)) <= tol)
     accepted = np.zeros(len(cells), dtype=bool)
     idx = np.flatnonzero(cand)
     k = len(o)
     per = max(1, CHUNK_NODES // k)
     o_m = (o * sp).astype(np.float32)  # node offsets in metres (k, 3)
+    tol32 = np.float32(tol)
     for s in range(0, len(idx), per):
         ci = idx[s : s + per]
-        n = len(ci)
         absd = np.abs(dc[ci])  # (n, 8)
-        L = absd @ W.T - var[None, :] / (2.0 * R[ci, None])  # (n, k)
-        X = (cells[ci] * sp).astype(np.float32)[:, None, :] + o_m[None]  # (n, k, 3) rel. to lo
+        # Lower bound L (n, k) and tolerance slack: pass iff U^2 <= (L + tol)^2 (and L + tol >= 0).
+        Lt = (absd @ W.T - var[None, :] / (2.0 * R[ci, None]) + tol).astype(np.float32)
+        base = (cells[ci] * sp).astype(np.float32)  # (n, 3) cell origin rel. to lo
+        X = [base[:, a : a + 1] + o_m[None, :, a] for a in range(3)]  # 3 x (n, k)
         Cc = Cst[cidx[ci]]  # (n, 8, 3)
-        Nc = Nst[cidx[ci]]  # (n, 8, 3)
-        side = (sgn[ci, 0] > 0)[:, None]  # (n, 1)
-        best = np.full((n, k), np.inf, dtype=np.float32)
-        same_side = np.ones((n, k), dtype=bool)
+        Ns = Nst[cidx[ci]] * sgn[ci, 0, None, None].astype(np.float32)  # normals times the cell's sign
+        best2 = np.full_like(X[0], np.inf)
+        min_dot = np.full_like(X[0], np.inf)
+        d2 = np.empty_like(X[0])
+        dot = np.empty_like(X[0])
+        tmp = np.empty_like(X[0])
         for c in range(8):
-            diff = X - Cc[:, None, c, :]
-            best = np.minimum(best, np.sqrt(np.einsum("nki,nki->nk", diff, diff)))
+            np.subtract(X[0], Cc[:, c, 0:1], out=tmp)
+            np.multiply(tmp, tmp, out=d2)
+            np.multiply(tmp, Ns[:, c, 0:1], out=dot)
+            for a in (1, 2):
+                np.subtract(X[a], Cc[:, c, a : a + 1], out=tmp)
+                d2 += tmp * tmp
+                dot += tmp * Ns[:, c, a : a + 1]
+            np.minimum(best2, d2, out=best2)
             # Seen from the node, every corner's nearest surface point must put the node on the
-            # cells' side (guards against sign-flip sheets of open surfaces inside the cell).
-            same_side &= (np.einsum("nki,ni->nk", diff, Nc[:, c, :]) >= 0) == side
-        ok = np.all((best - L <= tol) & same_side, axis=1)
-        good = ci[ok]
-        accepted[good] = True
-        if len(good):
-            nid = flat(cells[good][:, None, :] + o[None])  # (g, k)
-            v = (best[ok] * sgn[good, :1]).astype(np.float64)
-            free = ~is_exact[nid]
-            val[nid[free]] = v[free]
+            # cell's side (guards against sign-flip sheets of open surfaces inside the cell).
+            np.minimum(min_dot, dot, out=min_dot)
+        node_ok = (best2 <= Lt * Lt) & (Lt >= 0) & (min_dot >= 0)
+        ok = node_ok.all(axis=1)
+        accepted[ci[ok]] = True
+        fill = node_ok if partial else (node_ok & ok[:, None])
+        rows = np.flatnonzero(fill.any(axis=1))
+        if len(rows):
+            cells_f = cells[ci[rows]]
+            nid = flat(cells_f[:, None, :] + o[None])  # (r, k)
+            v = np.sqrt(best2[rows]).astype(np.float64) * sgn[ci[rows], :1]
+            m = fill[rows] & ~is_exact[nid]
+            val[nid[m]] = v[m]
             bar.set(val)
     return cells[~accepted]
 
