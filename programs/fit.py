@@ -1,0 +1,71 @@
+"""Fit bodies to a PROX-layout dataset: per frame (default) in rgb, prox, smplifyd or proxd mode.
+
+Examples:
+    python programs/fit.py --dataset DIR --recording SynOffice_00001_01 --mode prox --out OUT
+    python programs/fit.py --dataset DIR --recording all --frames 0:20 --solver ipopt --out OUT
+    python programs/fit.py --dataset PROX --recording N3Office_00034_01 --body smplx \\
+        --model-path SMPLX_MALE.npz --out OUT
+
+Results go to OUT/<recording>/results/<frame>/000.npz (+ meshes/<frame>/000.ply) with the run
+configuration in OUT/<recording>/config.json; frames already written are skipped unless
+--overwrite.  A bad frame is reported and skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from prox_drake.errors import InputError
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    p.add_argument("--dataset", type=Path, required=True, help="PROX-layout dataset folder")
+    p.add_argument("--recording", nargs="+", default=["all"], help="recording name(s), or 'all'")
+    p.add_argument("--mode", choices=["rgb", "prox", "smplifyd", "proxd"], default="prox")
+    p.add_argument("--out", type=Path, required=True, help="results folder")
+    p.add_argument("--frames", default=None, help="'a:b[:step]' (0-based) or 'name1,name2' (default: all)")
+    p.add_argument("--solver", choices=["snopt", "ipopt", "gn"], default="snopt")
+    p.add_argument("--penetration", choices=["constraint", "penalty"], default="constraint",
+                   help="non-penetration as hard constraints (default) or as a PROX-style penalty")
+    p.add_argument("--body", choices=["anny", "smplx"], default="anny")
+    p.add_argument("--model-path", type=Path, default=None, help="SMPL-X model file (--body smplx)")
+    p.add_argument("--overwrite", action="store_true", help="refit frames that already have results")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    from prox_drake.body import load_body_model
+    from prox_drake.fit.config import FitConfig, SolverConfig
+    from prox_drake.fit.run import fit_recording
+    from prox_drake.io import ProxDataset
+
+    try:
+        dataset = ProxDataset(args.dataset)
+        recordings = dataset.recordings() if args.recording == ["all"] else args.recording
+        unknown = [r for r in recordings if r not in dataset.recordings()]
+        if unknown:
+            raise InputError(args.dataset, f"no recording named {', '.join(unknown)}")
+        model = load_body_model(args.body, model_path=args.model_path)
+        config = FitConfig(mode=args.mode, solver=SolverConfig(name=args.solver), penetration=args.penetration)
+        failed = 0
+        for rec in recordings:
+            summary = fit_recording(dataset, rec, model, config, args.out, frames=args.frames,
+                                    overwrite=args.overwrite, progress=not args.quiet)
+            print(summary.line())
+            for frame, why in summary.failed:
+                print(f"  failed {frame}: {why}")
+            failed += len(summary.failed)
+    except (InputError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

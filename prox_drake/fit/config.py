@@ -1,0 +1,134 @@
+"""Typed configuration of a fit (saved next to every result).
+
+A fit is a list of ``Stage`` records (PROX's annealing: which variables are free, which
+terms are on, with what weights), a ``mode`` choosing the terms (``rgb``, ``prox``,
+``smplifyd``, ``proxd``), and solver settings.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+
+MODES = ("rgb", "prox", "smplifyd", "proxd")
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage of the staged fit.
+
+    Attributes:
+        name: label in reports.
+        free_translation, free_global, free_body, free_shape: which variables move.
+        keypoints: "torso" (shoulders and hips only, the camera-initialisation stage) or "all".
+        data_weight: weight of E_J.
+        pose_prior: weight of the L2 pose prior; shape_prior: weight of the shape prior.
+        upright_prior: weight of the body-up-is-world-up prior (tilt only).
+        scene: whether the scene terms (non-penetration, contact) are on in this stage.
+        depth: whether E_D is on (only in depth modes).
+        depth_weight: weight of E_D in this stage.
+        contact_weight: weight of E_C in this stage (scene modes).
+        max_iterations: SNOPT/IPOPT iteration limit; gn_iterations: Gauss-Newton's.
+        depth_anchor: weight of the camera-depth anchor to the initial estimate (0 = off).
+    """
+
+    name: str
+    free_translation: bool = True
+    free_global: bool = True
+    free_body: bool = True
+    free_shape: bool = False
+    keypoints: str = "all"
+    data_weight: float = 1.0
+    pose_prior: float = 100.0
+    shape_prior: float = 10.0
+    scene: bool = False
+    depth: bool = True
+    depth_weight: float = 100.0
+    contact_weight: float = 1e3
+    upright_prior: float = 1e3
+    max_iterations: int = 200
+    gn_iterations: int = 30
+    depth_anchor: float = 0.0
+
+
+def default_stages() -> tuple[Stage, ...]:
+    """Our annealing schedule (PROX's seven stages folded into four; scene terms last)."""
+    return (
+        Stage("camera", free_body=False, keypoints="torso", pose_prior=0.0, depth_anchor=1e2, depth_weight=10.0),
+        Stage("body coarse", pose_prior=400.0, shape_prior=100.0, depth_weight=10.0),
+        Stage("body fine", pose_prior=50.0, free_shape=True, shape_prior=20.0, depth_weight=100.0),
+        Stage("scene", pose_prior=30.0, free_shape=True, shape_prior=20.0, scene=True, depth_weight=500.0),
+    )
+
+
+@dataclass(frozen=True)
+class SolverConfig:
+    """Solver choice and options.
+
+    Attributes:
+        name: "snopt" (default), "ipopt", or "gn" (Gauss-Newton SQP over Drake QPs).
+        options: extra solver options (Drake option keys of that solver).
+        feasibility: constraint violation above which a binding is reported violated.
+    """
+
+    name: str = "snopt"
+    options: tuple = ()
+    feasibility: float = 1e-4
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Everything a per-frame fit needs besides the data.
+
+    Attributes:
+        mode: "rgb" (E_J), "prox" (+ contact + penetration), "smplifyd" (+ depth),
+            "proxd" (all).
+        stages: the schedule.
+        solver: solver settings.
+        penetration: "constraint" (hard, default) or "penalty" (PROX-style cost).
+        penetration_tolerance: metres a vertex may be inside the scene.
+        penetration_vertices: how many body vertices carry non-penetration rows before
+            screening (farthest-point sample of the skin).
+        screen_distance: only vertices closer than this to the scene get rows (metres).
+        contact_parts: PROX contact part names; contact_rho, contact_angle: E_C settings.
+        keypoint_sigma: GMoF scale (pixels); ignored_keypoints: OpenPose names with weight 0.
+        orientation_flip_threshold: shoulder distance (pixels) below which the 180 deg trial runs.
+        depth_rho: E_D GMoF scale (metres); depth_points: subsample of depth points.
+        min_depth: the root stays at least this far in front of the camera (metres).
+    """
+
+    mode: str = "prox"
+    stages: tuple[Stage, ...] = field(default_factory=default_stages)
+    solver: SolverConfig = field(default_factory=SolverConfig)
+    penetration: str = "constraint"
+    penetration_tolerance: float = 0.005
+    penetration_vertices: int = 1500
+    screen_distance: float = 0.15
+    contact_parts: tuple[str, ...] = ("L_Hand", "R_Hand", "L_Leg", "R_Leg", "gluteus", "back", "thighs")
+    contact_rho: float = 0.05
+    contact_angle: float = 45.0
+    keypoint_sigma: float = 100.0
+    ignored_keypoints: tuple[str, ...] = ("Neck", "RHip", "LHip")
+    orientation_flip_threshold: float = 25.0
+    depth_rho: float = 0.2
+    depth_points: int = 1000
+    min_depth: float = 0.5
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if self.penetration not in ("constraint", "penalty"):
+            raise ValueError("penetration must be 'constraint' or 'penalty'")
+
+    @property
+    def uses_scene(self) -> bool:
+        return self.mode in ("prox", "proxd")
+
+    @property
+    def uses_depth(self) -> bool:
+        return self.mode in ("smplifyd", "proxd")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def with_(self, **changes) -> "FitConfig":
+        return replace(self, **changes)

@@ -1,0 +1,322 @@
+"""Per-frame fitting: initialisation, the staged schedule, and one Drake program per stage.
+
+``fit_frame`` takes one frame's data (OpenPose BODY_25 keypoints, the camera, optionally the
+scene and the body-masked depth points) and returns the fitted body with a report per stage.
+Stages follow PROX's annealing (``config.default_stages``): a camera stage on the torso
+keypoints, body stages with decreasing priors, and the scene stage where non-penetration
+enters as hard constraints and contact as a cost.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from prox_drake.body import BODY25_NAMES, BodyModel, BodyParams, FitLayout, LayoutSpec
+from prox_drake.body.contact import contact_union
+from prox_drake.camera import Camera
+from prox_drake.errors import NoPersonError
+from prox_drake.fit import terms as T
+from prox_drake.fit.config import FitConfig, Stage
+from prox_drake.fit.gn import solve_gauss_newton
+from prox_drake.fit.program import SolveReport, build_program, solve
+from prox_drake.fit.state import FitState
+from prox_drake.rotations import log, rodrigues
+
+_IDX = {n: i for i, n in enumerate(BODY25_NAMES)}
+
+
+@dataclass
+class FrameData:
+    """Inputs of one frame.
+
+    Attributes:
+        keypoints: (25, 3) OpenPose BODY_25 (x px, y px, confidence).
+        camera: the colour camera (X_WC, intrinsics).
+        scene: a ``prox_drake.scene.Scene`` (sdf, mesh) or None.
+        depth_points_W: (M, 3) body-masked depth points in world coordinates, or None.
+        name: label for messages (the keypoint file).
+    """
+
+    keypoints: np.ndarray
+    camera: Camera
+    scene: object = None
+    depth_points_W: np.ndarray | None = None
+    name: str = ""
+
+
+@dataclass
+class FrameFit:
+    """Result of ``fit_frame``.
+
+    Attributes:
+        params: fitted BodyParams; stages: per-stage SolveReports (with ``stage`` names);
+        time: total wall seconds; success: every stage's solver reported success and the
+        last stage is feasible; orientation: which initial orientation won.
+    """
+
+    params: BodyParams
+    stages: list[tuple[str, SolveReport]] = field(default_factory=list)
+    time: float = 0.0
+    success: bool = False
+    orientation: str = "front"
+
+    @property
+    def iterations(self) -> int:
+        return int(sum(max(r.iterations, 0) for _, r in self.stages))
+
+    @property
+    def max_violation(self) -> float:
+        return self.stages[-1][1].max_violation if self.stages else 0.0
+
+    def summary(self) -> dict:
+        return {
+            "success": self.success, "time": self.time, "iterations": self.iterations,
+            "orientation": self.orientation, "max_violation": self.max_violation,
+            "stages": [{"stage": n, "solver": r.solver, "status": r.status, "success": r.success,
+                        "iterations": r.iterations, "time": r.time, "cost_terms": r.cost_terms,
+                        "max_violation": r.max_violation, "violated": r.violated} for n, r in self.stages],
+        }  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- helpers
+def farthest_point_sample(points: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
+    """Indices of ``k`` points spread by farthest-point sampling (deterministic)."""
+    n = len(points)
+    if k >= n:
+        return np.arange(n)
+    chosen = np.empty(k, dtype=int)
+    chosen[0] = seed % n
+    d = np.linalg.norm(points - points[chosen[0]], axis=1)
+    for i in range(1, k):
+        chosen[i] = int(np.argmax(d))
+        d = np.minimum(d, np.linalg.norm(points - points[chosen[i]], axis=1))
+    return np.sort(chosen)
+
+
+_SAMPLES: dict = {}
+
+
+def body_samples(model: BodyModel, key: str, ids: np.ndarray, k: int) -> np.ndarray:
+    """A cached farthest-point subsample (vertex ids) of ``ids`` on the rest mesh."""
+    cache_key = (model.name, key, k, len(ids))
+    if cache_key not in _SAMPLES:
+        rest = model.forward(model.rest_params()).vertices
+        _SAMPLES[cache_key] = ids[farthest_point_sample(rest[ids], k)]
+    return _SAMPLES[cache_key]
+
+
+def _stage_layout(model: BodyModel, stage: Stage) -> FitLayout:
+    joints = tuple((n, "xyz") for n in model.body_joints) if stage.free_body else ()
+    return FitLayout(model, LayoutSpec(
+        joints=joints, free_global_rotation=stage.free_global, free_translation=stage.free_translation,
+        free_shape=tuple(range(model.n_shape)) if stage.free_shape else (),
+    ))  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- initialisation
+def _world_up(camera: Camera) -> np.ndarray:
+    return np.array([0.0, 0.0, 1.0])  # PROX scans and our synthetic scenes are z-up
+
+
+def initial_params(model: BodyModel, data: FrameData, config: FitConfig) -> list[tuple[str, BodyParams, float]]:
+    """Candidate starts: (label, params, camera depth of the root).
+
+    Depth by similar triangles on the torso edges (shoulder-hip, both sides, as PROX's
+    ``guess_init``), or the depth points' mean when given; the body stands upright facing
+    the camera (or away, when the 2D shoulders say so); a second, 180 deg turned candidate
+    when the shoulders are closer than the threshold (side view), as PROX does.
+    """
+    kp = np.asarray(data.keypoints, float)
+    cam = data.camera
+    have = lambda n: kp[_IDX[n], 2] > 0  # noqa: E731
+    torso = [n for n in T.TORSO_KEYPOINTS if have(n)]
+    if len(torso) < 2:
+        raise NoPersonError(data.name or None, "fewer than two torso keypoints (shoulders, hips) detected")
+    base = model.rest_params()
+    rest_kp = model.forward(base).keypoints
+    edges = [("LShoulder", "LHip"), ("RShoulder", "RHip"), ("LShoulder", "RShoulder"), ("LHip", "RHip")]
+    ratios = []
+    for a, b in edges[:2]:
+        if have(a) and have(b):
+            l2 = np.linalg.norm(kp[_IDX[a], :2] - kp[_IDX[b], :2])
+            if l2 > 5:
+                ratios.append(np.linalg.norm(rest_kp[_IDX[a]] - rest_kp[_IDX[b]]) / l2)
+    if not ratios:  # torso edges missing: fall back on the shoulder or hip width
+        for a, b in edges[2:]:
+            if have(a) and have(b):
+                ratios.append(np.linalg.norm(rest_kp[_IDX[a]] - rest_kp[_IDX[b]]) /
+                              max(np.linalg.norm(kp[_IDX[a], :2] - kp[_IDX[b], :2]), 5.0))
+    depth = cam.fx * float(np.mean(ratios)) if ratios else 3.0
+    centre_2d = np.mean([kp[_IDX[n], :2] for n in torso], axis=0)
+    ray = cam.pixel_rays(centre_2d[None])[0]
+    axis = cam.R_WC[:, 2]
+    centre_W = cam.p_WC + ray * depth / (ray @ axis)
+    if data.depth_points_W is not None and len(data.depth_points_W) > 50:
+        centre_W = np.median(data.depth_points_W, axis=0)
+        depth = float(axis @ (centre_W - cam.p_WC))
+    depth = max(depth, config.min_depth + 0.1)
+
+    up = _world_up(cam)
+    to_cam = cam.p_WC - centre_W
+    facing = to_cam - (to_cam @ up) * up
+    facing /= np.linalg.norm(facing)
+    # Facing the camera, the subject's left shoulder is on the image's right.
+    away = have("LShoulder") and have("RShoulder") and kp[_IDX["LShoulder"], 0] < kp[_IDX["RShoulder"], 0]
+    shoulder_px = (np.linalg.norm(kp[_IDX["LShoulder"], :2] - kp[_IDX["RShoulder"], :2])
+                   if have("LShoulder") and have("RShoulder") else 0.0)
+    candidates = []
+    for label, sign in (("front", 1.0), ("back", -1.0)):
+        f = facing * (sign if not away else -sign)
+        left = np.cross(up, f)
+        R_world = np.stack([left, f, up], axis=1)  # columns: images of body left, forward, up
+        R_body = np.stack([model.body_left, model.body_forward, model.body_up], axis=1)
+        p = base.copy()
+        p.global_rotation = log(R_world @ R_body.T)
+        torso_rest = np.mean([rest_kp[_IDX[n]] for n in torso], axis=0)
+        p.translation = centre_W - rodrigues(p.global_rotation) @ torso_rest
+        candidates.append((label, p, depth))
+    if shoulder_px >= config.orientation_flip_threshold:
+        candidates = candidates[:1]
+    return candidates
+
+
+# ----------------------------------------------------------------------------- terms per stage
+def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: FitConfig, ctx: dict):
+    costs, constraints, linear = [], [], []
+    weights = T.prox_joint_weights(config.ignored_keypoints,
+                                   only=T.TORSO_KEYPOINTS if stage.keypoints == "torso" else None)
+    if stage.keypoints == "torso":
+        weights = T.prox_joint_weights((), only=T.TORSO_KEYPOINTS)
+    costs.append(T.KeypointReprojection(data.camera, data.keypoints, weights, sigma=config.keypoint_sigma,
+                                        weight=stage.data_weight))
+    if stage.free_body and stage.pose_prior > 0:
+        costs.append(T.PosePrior(layout, weight=stage.pose_prior))
+    if layout.spec.free_global_rotation and stage.upright_prior > 0:
+        costs.append(T.UprightPrior(layout, model.body_up, _world_up(data.camera), weight=stage.upright_prior))
+    if stage.free_shape and stage.shape_prior > 0:
+        costs.append(T.ShapePrior(layout, mean=model.default_shape, std=np.full(model.n_shape, 0.15),
+                                  weight=stage.shape_prior))
+    root_offset = np.zeros(3)  # ANNY: the root joint is the body origin
+    if layout.translation_free:
+        linear.append(T.InFrontOfCamera(data.camera, layout, root_offset, min_depth=config.min_depth))
+        if stage.depth_anchor > 0:
+            costs.append(T.TranslationAnchor(data.camera, layout, root_offset, ctx["depth"], weight=stage.depth_anchor))
+    if config.uses_depth and stage.depth and data.depth_points_W is not None and len(data.depth_points_W):
+        costs.append(T.DepthScanToMesh(ctx["depth_points"], data.camera, ctx["depth_body"], ctx["depth_normals"],
+                                       rho=config.depth_rho, weight=stage.depth_weight))
+    if config.uses_scene and stage.scene and data.scene is not None:
+        sdf = data.scene.sdf
+        costs.append(T.Contact(sdf, ctx["contact_points"], ctx["contact_normals"], rho=config.contact_rho,
+                               angle=config.contact_angle, weight=stage.contact_weight))
+        pen = T.Penetration(sdf, ctx["pen_points"], tolerance=config.penetration_tolerance)
+        if config.penetration == "constraint":
+            constraints.append(pen)
+        else:
+            pen.weight = ctx.get("penalty_weight", 1e4)
+            costs.append(pen)
+    return costs, constraints, linear
+
+
+def _screened_penetration_points(model, params, sdf, candidates, config, extra=()):
+    """Vertex ids that get a non-penetration row: candidates within ``screen_distance`` of the
+    scene (or inside it), plus any ``extra`` ids found penetrating after a solve."""
+    v = model.forward(params, vertex_ids=candidates).vertices
+    d = sdf.query(v)
+    ids = candidates[d < config.screen_distance]
+    if len(extra):
+        ids = np.union1d(ids, extra)
+    if len(ids) == 0:
+        ids = candidates[np.argsort(d)[:10]]
+    return model.vertex_points(ids)
+
+
+def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None,
+              init: BodyParams | None = None) -> FrameFit:
+    """Fit one frame (see module docstring).  ``init`` skips the initialisation (warm start)."""
+    config = config or FitConfig()
+    t_start = time.perf_counter()
+    kp = np.asarray(data.keypoints, float)
+    if kp.shape != (25, 3) or not np.all(np.isfinite(kp)):
+        raise NoPersonError(data.name or None, f"keypoints must be a finite (25, 3) array, got {kp.shape}")
+    if not np.any(kp[:, 2] > 0):
+        raise NoPersonError(data.name or None, "no keypoint has positive confidence (no person detected)")
+    ctx: dict = {}
+    surface = model.surface_ids
+    if config.uses_scene and data.scene is not None:
+        parts = [p for p in config.contact_parts if p in model.contact_sets]
+        cids = body_samples(model, "contact", contact_union(model.contact_sets, parts), 600) if parts else surface[:1]
+        ctx["contact_points"] = model.vertex_points(cids)
+        ctx["contact_normals"] = T.rest_vertex_normals(model, cids)
+        ctx["pen_candidates"] = body_samples(model, "penetration", surface, config.penetration_vertices)
+    if config.uses_depth and data.depth_points_W is not None:
+        pts = np.asarray(data.depth_points_W, float)
+        if len(pts) > config.depth_points:
+            pts = pts[np.random.default_rng(0).choice(len(pts), config.depth_points, replace=False)]
+        ctx["depth_points"] = pts
+        bids = body_samples(model, "depth", surface, 2000)
+        ctx["depth_body"] = model.vertex_points(bids)
+        ctx["depth_normals"] = T.rest_vertex_normals(model, bids)
+
+    starts = [("warm", init, None)] if init is not None else initial_params(model, data, config)
+    stages = list(config.stages)
+    # Orientation trial: run the first two stages from every candidate, keep the cheapest.
+    best = None
+    for label, params, depth in starts:
+        ctx["depth"] = depth
+        reports = []
+        p = params
+        for stage in stages[:2] if len(starts) > 1 else []:
+            p, rep = _run_stage(model, p, stage, data, config, ctx)
+            reports.append((stage.name, rep))
+        total = sum(sum(r.cost_terms.values()) for _, r in reports[-1:])
+        if best is None or total < best[0]:
+            best = (total, label, p, reports, depth)
+    _, label, params, reports, depth = best
+    ctx["depth"] = depth
+    for stage in stages[len(reports):]:
+        params, rep = _run_stage(model, params, stage, data, config, ctx)
+        reports.append((stage.name, rep))
+    fit = FrameFit(params=params, stages=reports, orientation=label)
+    fit.time = time.perf_counter() - t_start
+    last = reports[-1][1]
+    fit.success = all(r.success for _, r in reports) and last.max_violation <= config.solver.feasibility * 10
+    return fit
+
+
+def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, ctx: dict):
+    layout = _stage_layout(model, stage)
+    state = FitState(model, layout, params)
+    scene_on = config.uses_scene and stage.scene and data.scene is not None
+    extra = np.zeros(0, dtype=int)
+    for round_ in range(3):  # active-set rounds: add vertices found penetrating, re-solve
+        if scene_on:
+            ctx["pen_points"] = _screened_penetration_points(model, params, data.scene.sdf, ctx["pen_candidates"],
+                                                             config, extra)
+        costs, constraints, linear = _stage_terms(model, state, layout, stage, data, config, ctx)
+        lb, ub = layout.bounds()
+        x0 = np.clip(layout.pack(params), lb, ub)
+        if config.solver.name == "gn":
+            report = solve_gauss_newton(state, costs, constraints, lb, ub, linear, x0,
+                                        max_iterations=stage.gn_iterations, feasibility=config.solver.feasibility)
+        else:
+            program = build_program(state, costs, constraints, lb, ub, linear)
+            options = dict(config.solver.options)
+            key = "Major iterations limit" if config.solver.name == "snopt" else "max_iter"
+            options.setdefault(key, stage.max_iterations)
+            report = solve(program, x0, config.solver.name, options, config.solver.feasibility)
+        params = layout.unpack(report.x, params)
+        state = FitState(model, layout, params)
+        if not scene_on or config.penetration != "constraint":
+            break
+        # Check every skin vertex, not just the rows we had: add the deepest offenders.
+        v = model.forward(params, vertex_ids=model.surface_ids).vertices
+        d = data.scene.sdf.query(v)
+        bad = model.surface_ids[d < -config.penetration_tolerance - 1e-3]
+        new = np.setdiff1d(bad, ctx["pen_points"].ids)
+        if len(new) == 0:
+            break
+        extra = np.union1d(extra, new)
+    return params, report

@@ -1,0 +1,232 @@
+"""Build and solve one Drake ``MathematicalProgram`` from numpy terms (imports pydrake).
+
+Each term becomes one named binding over exactly the variables it uses: costs through
+``AddCost(func, vars)``, constraints through ``AddConstraint(func, lb, ub, vars)``, joint and
+shape limits as one bounding box, camera-depth bounds as a linear constraint.  The Python
+callbacks compute values and Jacobians in numpy and hand them to Drake as AutoDiff
+(chain rule applied to Drake's seed, which is not always the identity).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.solvers import (
+    CommonSolverOption,
+    IpoptSolver,
+    MathematicalProgram,
+    SnoptSolver,
+    SolverOptions,
+)
+
+from prox_drake.fit.state import FitState
+from prox_drake.fit.terms import Term
+
+
+class _XView:
+    """What a term that never poses the body sees: just its variables, at full-x positions."""
+
+    def __init__(self, n: int):
+        self.x = np.zeros(n)
+
+
+def _split(z):
+    """Values and seed of a binding's argument (float array or AutoDiffXd array)."""
+    if z.dtype == object:
+        return ExtractValue(z).reshape(-1), ExtractGradient(z)
+    return np.asarray(z, dtype=float), None
+
+
+@dataclass
+class Program:
+    """A built program with the handles needed to report on it.
+
+    Attributes:
+        prog: the MathematicalProgram; x: its decision variables (layout order).
+        costs, constraints: (term, binding) pairs.
+    """
+
+    prog: MathematicalProgram
+    x: np.ndarray
+    state: FitState
+    costs: list = field(default_factory=list)
+    constraints: list = field(default_factory=list)
+    bound_rows: tuple | None = None
+
+
+def build_program(state: FitState, costs: list[Term], constraints: list[Term], lb: np.ndarray, ub: np.ndarray,
+                  linear: list | None = None) -> Program:
+    """Assemble the program.
+
+    Args:
+        state: FitState shared by the body terms (it caches the body per iterate).
+        costs: cost terms (``residuals``/``cost``); constraints: terms with ``values``/``bounds``.
+        lb, ub: bounds on x (joint limits, shape bounds; +-inf where free).
+        linear: terms with ``linear()`` -> (A, lo, hi) over ``variables(layout)``.
+    """
+    layout = state.layout
+    prog = MathematicalProgram()
+    x = prog.NewContinuousVariables(layout.size, "x")
+    out = Program(prog=prog, x=x, state=state)
+    finite = np.isfinite(lb) | np.isfinite(ub)
+    if np.any(finite):
+        idx = np.flatnonzero(finite)
+        b = prog.AddBoundingBoxConstraint(lb[idx], ub[idx], x[idx])
+        b.evaluator().set_description("joint and shape limits")
+        out.bound_rows = (idx, lb[idx], ub[idx])
+    for term in linear or []:
+        A, lo, hi = term.linear()
+        b = prog.AddLinearConstraint(A, lo, hi, x[term.variables(layout)])
+        b.evaluator().set_description(term.name)
+    for term in costs:
+        vars_ = term.variables(layout)
+        b = prog.AddCost(_cost_function(term, state, vars_), x[vars_])
+        b.evaluator().set_description(term.name)
+        out.costs.append((term, b))
+    for term in constraints:
+        vars_ = term.variables(layout)
+        lo, hi = term.bounds()
+        b = prog.AddConstraint(_constraint_function(term, state, vars_), lo, hi, x[vars_])
+        b.evaluator().set_description(term.name)
+        out.constraints.append((term, b))
+    return out
+
+
+def _uses_body(term: Term, layout) -> bool:
+    return len(term.variables(layout)) == layout.size
+
+
+def _cost_function(term: Term, state: FitState, vars_: np.ndarray):
+    body = _uses_body(term, state.layout)
+    view = _XView(state.layout.size)
+
+    def f(z):
+        v, seed = _split(z)
+        if body:
+            value, grad = term.cost(state.at(v))
+        else:
+            view.x[vars_] = v
+            value, grad = term.cost(view)
+        if seed is None:
+            return value
+        return AutoDiffXd(value, grad @ seed)
+
+    return f
+
+
+def _constraint_function(term: Term, state: FitState, vars_: np.ndarray):
+    def f(z):
+        v, seed = _split(z)
+        g, J = term.values(state.at(v))
+        if seed is None:
+            return g
+        return InitializeAutoDiff(g, J @ seed)
+
+    return f
+
+
+@dataclass
+class SolveReport:
+    """What a solve did.
+
+    Attributes:
+        x: solution (layout order); success: solver's verdict; status: solver status text;
+        solver: name; iterations: major iterations (from the solver log; -1 if unknown);
+        time: wall seconds; cost_terms: term name -> cost at the solution;
+        max_violation: largest constraint violation (>= 0), over every binding;
+        violated: names of bindings violated by more than ``feasibility``.
+    """
+
+    x: np.ndarray
+    success: bool
+    status: str
+    solver: str
+    iterations: int
+    time: float
+    cost_terms: dict
+    max_violation: float
+    violated: list
+
+
+def solve(program: Program, x0: np.ndarray, solver: str = "snopt", options: dict | None = None,
+          feasibility: float = 1e-4) -> SolveReport:
+    """Solve with SNOPT (default) or IPOPT from ``x0``; report per-term costs and violations."""
+    options = dict(options or {})
+    opts = SolverOptions()
+    if solver == "snopt":
+        s = SnoptSolver()
+        defaults = {"Major optimality tolerance": 1e-4, "Major feasibility tolerance": 1e-5,
+                    "Major iterations limit": 300, "Iterations limit": 100000}
+    elif solver == "ipopt":
+        s = IpoptSolver()
+        defaults = {"max_iter": 300, "tol": 1e-4, "constr_viol_tol": 1e-5, "print_level": 0}
+    else:
+        raise ValueError(f"unknown solver {solver!r} (snopt or ipopt)")
+    defaults.update(options)
+    for key, value in defaults.items():
+        opts.SetOption(s.solver_id(), key, value)
+    fd, log = tempfile.mkstemp(prefix=f"{solver}_", suffix=".log")
+    os.close(fd)
+    opts.SetOption(CommonSolverOption.kPrintFileName, log)
+    t0 = time.perf_counter()
+    result = s.Solve(program.prog, np.asarray(x0, float), opts)
+    elapsed = time.perf_counter() - t0
+    iterations = _iterations_from_log(log, solver)
+    os.unlink(log)
+    x = result.GetSolution(program.x)
+    if solver == "snopt":
+        status = f"SNOPT info {result.get_solver_details().info}"
+    else:
+        status = result.get_solver_details().ConvertStatusToString()
+    state = program.state.at(x)
+    cost_terms = {}
+    for term, b in program.costs:
+        if _uses_body(term, state.layout):
+            cost_terms[term.name] = term.cost(state)[0]
+        else:
+            view = _XView(state.layout.size)
+            view.x[:] = x
+            cost_terms[term.name] = term.cost(view)[0]
+    max_violation, violated = _violations(program, x, feasibility)
+    return SolveReport(x=x, success=bool(result.is_success()), status=status, solver=solver,
+                       iterations=iterations, time=elapsed, cost_terms=cost_terms,
+                       max_violation=max_violation, violated=violated)
+
+
+def _violations(program: Program, x: np.ndarray, feasibility: float):
+    worst = 0.0
+    names = []
+    if program.bound_rows is not None:
+        idx, lo, hi = program.bound_rows
+        v = float(max(np.max(lo - x[idx], initial=0.0), np.max(x[idx] - hi, initial=0.0)))
+        worst = max(worst, v)
+        if v > feasibility:
+            names.append("joint and shape limits")
+    state = program.state.at(x)
+    for term, b in program.constraints:
+        g, _ = term.values(state)
+        lo, hi = term.bounds()
+        v = float(max(np.max(lo - g, initial=0.0), np.max(g - hi, initial=0.0)))
+        worst = max(worst, v)
+        if v > feasibility:
+            names.append(term.name)
+    return worst, names
+
+
+def _iterations_from_log(path: str, solver: str) -> int:
+    """Major iterations from the solver's print file (Drake does not report them)."""
+    try:
+        text = open(path, errors="replace").read()
+    except OSError:
+        return -1
+    if solver == "snopt":
+        m = re.findall(r"No\. of major iterations\s+(\d+)", text)
+    else:
+        m = re.findall(r"Number of Iterations\.+:\s*(\d+)", text)
+    return int(m[-1]) if m else -1
