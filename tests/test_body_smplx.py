@@ -304,6 +304,25 @@ def test_malicious_pickle_is_refused(tmp_path):
     print("\nrefused:", msg)
 
 
+@pytest.mark.parametrize("protocol", [0, 2, 4])
+def test_restricted_unpickler_rebuilds_arrays_and_sparse(protocol):
+    import io
+
+    from scipy import sparse
+
+    from prox_drake.body.smplx import RestrictedUnpickler, _plain
+
+    rng = np.random.default_rng(protocol)
+    dense = rng.normal(size=(5, 7)) * (rng.uniform(size=(5, 7)) < 0.4)
+    blob = pickle.dumps({"csc": sparse.csc_matrix(dense), "csr": sparse.csr_matrix(dense), "a": np.arange(4.0),
+                         "s": np.float32(2.5), "i": np.int64(3), "names": {"Pelvis": 0}}, protocol=protocol)
+    out = {k: _plain(v) for k, v in RestrictedUnpickler(io.BytesIO(blob), encoding="latin1").load().items()}
+    np.testing.assert_array_equal(out["csc"], dense)
+    np.testing.assert_array_equal(out["csr"], dense)
+    np.testing.assert_array_equal(out["a"], np.arange(4.0))
+    assert out["s"] == np.float32(2.5) and out["i"] == 3 and out["names"] == {"Pelvis": 0}
+
+
 # ----------------------------------------------------------------------------- 5. hand PCA
 def test_hand_pca(files, model):
     rng = np.random.default_rng(8)

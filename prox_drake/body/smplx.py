@@ -270,9 +270,9 @@ def _read_npz(path: Path) -> dict:
     except Exception as exc:  # zipfile.BadZipFile, EOFError, OSError, ValueError...
         raise ModelFileError(path, f"not a readable .npz file ({type(exc).__name__}: {exc}); "
                              "is it truncated or corrupt?") from None
+    if not hasattr(data, "files"):  # a bare .npy renamed to .npz
+        raise ModelFileError(path, "holds a single array, not an SMPL-X archive of named arrays")
     with data:
-        if not hasattr(data, "files"):
-            raise ModelFileError(path, "holds a single array, not an SMPL-X archive of named arrays")
         for key in _REQUIRED:
             if key not in data.files:
                 continue
