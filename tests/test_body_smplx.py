@@ -67,11 +67,12 @@ def body_models_args(m: SmplxModel, p: BodyParams, flat_hand_mean: bool) -> dict
 
 
 # ----------------------------------------------------------------------------- 1. parity
-@pytest.mark.parametrize("flat_hand_mean", [False, True])
-def test_parity_with_body_models(files, model, flat_hand_mean):
+@pytest.mark.parametrize("flat_hand_mean, n_betas, n_expression", [(False, 10, 10), (True, 10, 10), (False, 40, 60)])
+def test_parity_with_body_models(files, model, flat_hand_mean, n_betas, n_expression):
     from body_models.smplx.numpy import SMPLX
 
-    ours = model if not flat_hand_mean else SmplxModel(files["v11"], flat_hand_mean=True)
+    ours = model if (not flat_hand_mean and n_betas == 10) else SmplxModel(
+        files["v11"], flat_hand_mean=flat_hand_mean, n_betas=n_betas, n_expression=n_expression)
     bm = SMPLX(model_path=str(files["v11"]), flat_hand_mean=flat_hand_mean)
     rng = np.random.default_rng(7)
     worst_v = worst_j = worst_k = 0.0
@@ -86,7 +87,7 @@ def test_parity_with_body_models(files, model, flat_hand_mean):
         worst_v = max(worst_v, np.abs(out.vertices - v_ref).max())
         worst_j = max(worst_j, np.abs(out.joints - j_ref).max())
         worst_k = max(worst_k, np.abs(out.keypoints - k_ref).max())
-    print(f"\nparity vs body-models (flat_hand_mean={flat_hand_mean}): vertices {worst_v:.2e} m, "
+    print(f"\nparity vs body-models (flat_hand_mean={flat_hand_mean}, {n_betas} betas, {n_expression} expr): vertices {worst_v:.2e} m, "
           f"joints {worst_j:.2e} m, BODY_25 {worst_k:.2e} m")
     assert worst_v < 1e-5 and worst_j < 1e-5 and worst_k < 1e-5
 
@@ -345,6 +346,24 @@ def test_hand_pca(files, model):
     with pytest.raises(ValueError, match="num_pca_comps"):
         p.extra["left_hand_pca"] = np.zeros(5)
         model.forward(p)
+
+
+def test_params_from_prox_result(model):
+    rng = np.random.default_rng(13)
+    res = {"betas": rng.normal(size=(1, 10)), "global_orient": rng.normal(size=(1, 3)),
+           "transl": rng.normal(size=(1, 3)), "body_pose": rng.normal(size=(1, 63)) * 0.3,
+           "jaw_pose": rng.normal(size=(1, 3)) * 0.1, "leye_pose": np.zeros((1, 3)), "reye_pose": np.zeros((1, 3)),
+           "expression": rng.normal(size=(1, 10)), "left_hand_pose": rng.normal(size=(1, 12)),
+           "right_hand_pose": rng.normal(size=(1, 45)) * 0.2, "pose_embedding": np.zeros((1, 32))}
+    p = model.params_from_prox(res)
+    np.testing.assert_allclose(p.shape, res["betas"][0])
+    np.testing.assert_allclose(p.pose[1:22].reshape(-1), res["body_pose"][0])
+    np.testing.assert_allclose(model.hand_pose(p, "left").reshape(-1),
+                               model.hands_mean["left"] + res["left_hand_pose"][0] @ model.hands_components["left"][:12])
+    np.testing.assert_allclose(model.hand_pose(p, "right").reshape(-1),
+                               model.hands_mean["right"] + res["right_hand_pose"][0])
+    with pytest.raises(ValueError, match="body_pose"):
+        model.params_from_prox(dict(res, body_pose=np.zeros((1, 69))))
 
 
 # ----------------------------------------------------------------------------- 6. pickle path

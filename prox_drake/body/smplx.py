@@ -545,6 +545,42 @@ class SmplxModel(BodyModel):
             pose[rows] += off.reshape(15, 3)
         return pose
 
+    def params_from_prox(self, result: dict) -> BodyParams:
+        """BodyParams from a PROX / SMPLify-X result dict (``results/<frame>/000.pkl`` values).
+
+        Keys (each (1, n) or (n,)): ``betas`` (or ``beta``), ``global_orient``, ``transl``,
+        ``body_pose`` (63 axis-angle), ``jaw_pose``, ``leye_pose``, ``reye_pose``,
+        ``expression``, ``left_hand_pose`` / ``right_hand_pose`` (num_pca_comps PCA
+        coefficients, or 45 axis-angle values when the fit did not use PCA).  Missing keys
+        are zero.  The frame is the result's (PROX: the flipped colour camera).
+        """
+
+        def get(*names, n):
+            for name in names:
+                if name in result and result[name] is not None:
+                    v = np.asarray(result[name], dtype=float).reshape(-1)
+                    if len(v) != n:
+                        raise ValueError(f"PROX result {name!r} has {len(v)} values, expected {n}")
+                    return v
+            return np.zeros(n)
+
+        p = self.rest_params(get("betas", "beta", n=self.n_betas))
+        p.global_rotation = get("global_orient", n=3)
+        p.translation = get("transl", n=3)
+        p.pose[1:22] = get("body_pose", n=63).reshape(21, 3)
+        for row, key in ((22, "jaw_pose"), (23, "leye_pose"), (24, "reye_pose")):
+            p.pose[row] = get(key, n=3)
+        if self.n_expression:
+            p.extra["expression"] = get("expression", n=self.n_expression)
+        for side, rows in (("left", LEFT_HAND_JOINTS), ("right", RIGHT_HAND_JOINTS)):
+            v = result.get(f"{side}_hand_pose")
+            n = 0 if v is None else np.asarray(v).size
+            if n == 45:  # full axis-angle: the hand mean is still added (smplx use_pca=False)
+                p.pose[rows] = np.asarray(v, dtype=float).reshape(15, 3)
+            elif n:
+                p.extra[f"{side}_hand_pca"] = get(f"{side}_hand_pose", n=self.num_pca_comps)
+        return p
+
     def kinematics(self, params: BodyParams, shape_derivatives: bool = False):
         ident = self.identity(params.shape, params.extra.get("expression"))
         kin = lbs.forward_kinematics(
