@@ -37,7 +37,7 @@ import numpy as np
 from .sign import PseudoNormalSDF
 
 TOP_CELL = 16  # voxels per side of the coarsest cells (power of two)
-CHUNK_NODES = 1_500_000  # nodes evaluated per numpy batch (memory ~ 8 corners x 3 x 4 bytes each)
+CHUNK_NODES = 600_000  # nodes evaluated per numpy batch (~ 40 bytes per node of scratch memory)
 QUERY_CHUNK = 400_000  # exact queries per libigl call
 
 
@@ -175,9 +175,8 @@ def _try_accept(cells, h, corners, sp, tol, val, is_exact, Cst, Nst, flat, bar, 
     k = len(o)
     per = max(1, CHUNK_NODES // k)
     o_m = (o * sp).astype(np.float32)  # node offsets in metres (k, 3)
-    tol32 = np.float32(tol)
-    for s in range(0, len(idx), per):
-        ci = idx[s : s + per]
+
+    def work(ci: np.ndarray) -> None:
         absd = np.abs(dc[ci])  # (n, 8)
         # Lower bound L (n, k) and tolerance slack: pass iff U^2 <= (L + tol)^2 (and L + tol >= 0).
         Lt = (absd @ W.T - var[None, :] / (2.0 * R[ci, None]) + tol).astype(np.float32)
@@ -213,7 +212,12 @@ def _try_accept(cells, h, corners, sp, tol, val, is_exact, Cst, Nst, flat, bar, 
             v = np.sqrt(best2[rows]).astype(np.float64) * sgn[ci[rows], :1]
             m = fill[rows] & ~is_exact[nid]
             val[nid[m]] = v[m]
-            bar.set(val)
+
+    # (Threads over chunks were tried: no gain on the shared 2-core machine, and concurrent
+    # writes to shared cell faces would make the output depend on timing.)
+    for s in range(0, len(idx), per):
+        work(idx[s : s + per])
+        bar.set(val)
     return cells[~accepted]
 
 
