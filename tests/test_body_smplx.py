@@ -87,8 +87,8 @@ def test_parity_with_body_models(files, model, flat_hand_mean, n_betas, n_expres
         worst_v = max(worst_v, np.abs(out.vertices - v_ref).max())
         worst_j = max(worst_j, np.abs(out.joints - j_ref).max())
         worst_k = max(worst_k, np.abs(out.keypoints - k_ref).max())
-    print(f"\nparity vs body-models (flat_hand_mean={flat_hand_mean}, {n_betas} betas, {n_expression} expr): vertices {worst_v:.2e} m, "
-          f"joints {worst_j:.2e} m, BODY_25 {worst_k:.2e} m")
+    print(f"\nparity vs body-models (flat_hand_mean={flat_hand_mean}, {n_betas} betas, {n_expression} expr): "
+          f"vertices {worst_v:.2e} m, joints {worst_j:.2e} m, BODY_25 {worst_k:.2e} m")
     assert worst_v < 1e-5 and worst_j < 1e-5 and worst_k < 1e-5
 
 
@@ -358,8 +358,8 @@ def test_params_from_prox_result(model):
     p = model.params_from_prox(res)
     np.testing.assert_allclose(p.shape, res["betas"][0])
     np.testing.assert_allclose(p.pose[1:22].reshape(-1), res["body_pose"][0])
-    np.testing.assert_allclose(model.hand_pose(p, "left").reshape(-1),
-                               model.hands_mean["left"] + res["left_hand_pose"][0] @ model.hands_components["left"][:12])
+    left = model.hands_mean["left"] + res["left_hand_pose"][0] @ model.hands_components["left"][:12]
+    np.testing.assert_allclose(model.hand_pose(p, "left").reshape(-1), left)
     np.testing.assert_allclose(model.hand_pose(p, "right").reshape(-1),
                                model.hands_mean["right"] + res["right_hand_pose"][0])
     with pytest.raises(ValueError, match="body_pose"):
