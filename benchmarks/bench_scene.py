@@ -54,8 +54,14 @@ def main() -> None:
     lo, hi = mesh.bounds[0] - args.padding, mesh.bounds[1] + args.padding
     dim = args.dim
     print("# bench_scene\n")
-    print(f"machine: processor={platform.processor() or platform.machine()!r}, cpu_count={os.cpu_count()}, "
-          f"python {platform.python_version()}, numpy {np.__version__}, trimesh {trimesh.__version__}\n")
+    model = ""
+    try:
+        model = next(ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    print(f"machine: processor={platform.processor() or platform.machine()!r} ({model}), cpu_count={os.cpu_count()}, "
+          f"load average at start {os.getloadavg()[0]:.1f}, python {platform.python_version()}, "
+          f"numpy {np.__version__}, trimesh {trimesh.__version__}\n")
     print(f"mesh: procedural scan-like room, {len(F)} faces, {len(V)} vertices (triangle soup of pieces, 2 mm noise); "
           f"grid {dim}^3 over bbox +- {args.padding} m\n")
 
@@ -79,7 +85,8 @@ def main() -> None:
                  f"winding-number sign, not Eq. 6: agrees on {100 * agree:.1f}% of signs for this open room"))
     n_small = 2000
     t, _ = timed(mesh.nearest.on_surface, P[:n_small])
-    rows.append(("trimesh nearest.on_surface (rtree + numpy)", n_small, t, "exact, unsigned; pure-Python candidate loop"))
+    rows.append(("trimesh nearest.on_surface (rtree + numpy)", n_small, t,
+                 "exact, unsigned; pure-Python candidate loop"))
     samples, _ = trimesh.sample.sample_surface(mesh, 1_000_000, seed=0)
     t_kd, kd = timed(cKDTree, samples)
     t, (d_kd, _) = timed(kd.query, P, workers=-1)
@@ -115,9 +122,11 @@ def main() -> None:
     got = values[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
     same = np.sign(got) == np.sign(exact)
     print("## SDF build (adaptive octree refinement with error bounds)\n")
-    print("| grid | faces | build time (s) | exact queries | max error, 200k random nodes (mm) | tolerance = half voxel diagonal (mm) | sign agreement |")
+    print("| grid | faces | build time (s) | exact queries | max error, 200k random nodes (mm) "
+          "| tolerance = half voxel diagonal (mm) | sign agreement |")
     print("|---|---:|---:|---:|---:|---:|---:|")
-    print(f"| {dim}^3 | {len(F)} | {t_grid:.1f} | {stats['exact_queries'] / 1e6:.2f} M ({100 * stats['exact_queries'] / dim**3:.0f}%) "
+    n_ex = stats["exact_queries"]
+    print(f"| {dim}^3 | {len(F)} | {t_grid:.1f} | {n_ex / 1e6:.2f} M ({100 * n_ex / dim**3:.0f}%) "
           f"| {1000 * np.abs(got - exact)[same].max():.2f} | {1000 * stats['tol']:.2f} | {100 * same.mean():.3f}% |")
     print("\n(sign disagreements, if any, sit on the sign-flip sheets of open surfaces where the exact Eq. 6 value "
           "itself jumps between +d and -d.)\n")
@@ -136,6 +145,7 @@ def main() -> None:
     print(f"| SDFGrid.query with gradient | 10000 | {1000 * t_q:.2f} |")
     print(f"| SDFGrid.query value only | 10000 | {1000 * t_q0:.2f} |")
     print(f"| SceneSurface.closest (exact point-to-triangle, points in the room) | 10000 | {1000 * t_c:.1f} |")
+    print(f"\nload average at end {os.getloadavg()[0]:.1f} (other jobs share the machine; times scale with it)")
 
 
 if __name__ == "__main__":

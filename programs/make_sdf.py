@@ -26,14 +26,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("mesh", type=Path, help="scene mesh (.ply, .obj, ...), world frame, metres")
     ap.add_argument("--dim", type=int, default=256, help="samples per axis (default 256, as in PROX)")
     ap.add_argument("--out", type=Path, required=True, help="output folder")
-    ap.add_argument("--padding", type=float, default=0.5, help="metres added around the mesh bounding box (default 0.5)")
+    ap.add_argument("--padding", type=float, default=0.5,
+                    help="metres added around the mesh bounding box (default 0.5)")
     ap.add_argument("--no-cache", action="store_true", help="do not read or write the SDF cache")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     try:
         t0 = time.perf_counter()
         mesh = load_scene_mesh(args.mesh)
-        grid = SDFGrid.from_mesh(mesh, dim=args.dim, padding=args.padding, progress=not args.quiet, cache=not args.no_cache)
+        grid = SDFGrid.from_mesh(mesh, dim=args.dim, padding=args.padding, progress=not args.quiet,
+                                 cache=not args.no_cache)
         jpath, npath = grid.save_prox(args.out, args.mesh.stem)
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)

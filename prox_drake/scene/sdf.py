@@ -199,7 +199,8 @@ class SDFGrid:
             raise SceneError(npath, f"cannot read SDF array ({exc})") from exc
         if arr.size != dim**3 or arr.ndim not in (1, 3) or (arr.ndim == 3 and arr.shape != (dim, dim, dim)):
             raise SceneError(
-                npath, f"SDF array shape {arr.shape} does not match dim={dim} from {jpath.name} (want {(dim,) * 3} or flat)"
+                npath,
+                f"SDF array shape {arr.shape} does not match dim={dim} from {jpath.name} (want {(dim,) * 3} or flat)",
             )
         if not np.issubdtype(arr.dtype, np.number):
             raise SceneError(npath, f"SDF array has non-numeric dtype {arr.dtype}")
