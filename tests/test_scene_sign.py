@@ -18,8 +18,11 @@ def _inside_any(P, boxes, grow):
     return m
 
 
-def _samples(room, margin, rng, n_each=6000):
-    """Points inside furniture (sign -) and in free space (sign +), >= margin from any surface."""
+def _samples(room, margin, rng, n_each=6000, hidden_floor=False):
+    """Points inside furniture (sign -) and in free space (sign +), >= margin from any surface.
+
+    With ``hidden_floor`` (the floor continues inside the furniture) inside points must be
+    nearer (by the margin) to the furniture's own sides than to the hidden floor."""
     solids = room.solids
     inside = []
     while sum(len(a) for a in inside) < n_each:
@@ -29,6 +32,10 @@ def _samples(room, margin, rng, n_each=6000):
         if np.any(hi_s <= lo_s):
             continue
         P = rng.uniform(lo_s, hi_s, (500, 3))
+        if hidden_floor:
+            own = np.minimum(P - lo, hi - P)
+            own[:, 2] = hi[2] - P[:, 2]  # the bottom face is below the floor
+            P = P[P[:, 2] - room.room_lo[2] > own.min(axis=1) + margin]
         inside.append(P)
     inside = np.concatenate(inside)[:n_each]
     # Free space: inside the room and above it (no ceiling), away from walls, floor, furniture.
@@ -43,16 +50,19 @@ def _samples(room, margin, rng, n_each=6000):
     return inside, free
 
 
-@pytest.mark.parametrize("explode", [False, True], ids=["piecewise-soup", "full-soup"])
-def test_sign_on_scan_like_room(rng, explode):
-    room = scan_like_room(spacing=0.1, noise=0.004, seed=3)
+@pytest.mark.parametrize(
+    "explode, hidden_floor", [(False, False), (True, False), (False, True)],
+    ids=["piecewise-soup", "full-soup", "floor-inside-furniture"],
+)
+def test_sign_on_scan_like_room(rng, explode, hidden_floor):
+    room = scan_like_room(spacing=0.1, noise=0.004, seed=3, floor_under_furniture=hidden_floor)
     mesh = room.mesh
     if explode:  # every triangle with its own three vertices
         mesh = trimesh.Trimesh(mesh.vertices[mesh.faces].reshape(-1, 3), np.arange(3 * len(mesh.faces)).reshape(-1, 3),
                                process=False)
     grid = SDFGrid.from_mesh(mesh, dim=96, padding=0.5, progress=False, cache=False)
     margin = float(np.linalg.norm(grid.voxel_size))  # one voxel diagonal
-    inside, free = _samples(room, margin, rng)
+    inside, free = _samples(room, margin, rng, hidden_floor=hidden_floor)
     d_in = grid.query(inside)
     d_free = grid.query(free)
     n = len(inside) + len(free)

@@ -104,14 +104,18 @@ class SyntheticRoom:
     window: tuple | None = None
 
 
-def scan_like_room(spacing: float = 0.1, noise: float = 0.0, seed: int = 0) -> SyntheticRoom:
+def scan_like_room(
+    spacing: float = 0.1, noise: float = 0.0, seed: int = 0, floor_under_furniture: bool = False
+) -> SyntheticRoom:
     """A room without ceiling, with a window hole in the +x wall and furniture standing in the floor.
 
     Room interior: [0, 5] x [0, 4] x [0, 2.6].  Furniture (disjoint solids): a cabinet, a sofa
     block, a side block and a table made of 5 boxes (top + 4 legs; the legs pierce the top).
     All furniture sinks 5 cm below the floor plane, intersecting it; as in a real scan the floor
     is not captured under the furniture (floor cells whose centre lies in a footprint are
-    missing).  Every box side, wall and the floor is a separate grid (a triangle soup of
+    missing) unless ``floor_under_furniture``, which keeps the floor as a face hidden inside the
+    furniture (points in furniture nearer to it than to the furniture's own sides then get the
+    free-space sign by the Eq. 6 rule).  Every box side, wall and the floor is a separate grid (a triangle soup of
     pieces whose seam vertices coincide but are not shared).  ``spacing`` (m) sets the triangle
     size, so the face count grows like 1/spacing^2 (0.028 gives ~ 220k faces).  ``noise`` (m)
     moves every distinct vertex *position* by a uniform random offset (scanner noise; coincident
@@ -140,7 +144,7 @@ def scan_like_room(spacing: float = 0.1, noise: float = 0.0, seed: int = 0) -> S
         x = room_lo[0] + s * (room_hi[0] - room_lo[0])
         y = room_lo[1] + t * (room_hi[1] - room_lo[1])
         hole = np.zeros(np.shape(x), dtype=bool)
-        for lo, hi in solids:
+        for lo, hi in [] if floor_under_furniture else solids:
             if lo[2] < room_lo[2]:
                 hole |= (x > lo[0]) & (x < hi[0]) & (y > lo[1]) & (y < hi[1])
         return ~hole
