@@ -163,9 +163,9 @@ def _legs(w: float, d: float, z_top: float, size: float, inset: float, spacing: 
 def sofa(xy, yaw: float, rng: np.random.Generator, spacing: float) -> Furniture:
     """Sofa: base block, seat cushion, backrest and two arm rests.  Seat height 0.40-0.46 m."""
     w = rng.uniform(1.7, 2.1)
-    d = rng.uniform(0.85, 0.95)
-    seat_h = rng.uniform(0.40, 0.46)
-    arm_w, back_d = 0.16, 0.22
+    d = rng.uniform(0.78, 0.85)
+    seat_h = rng.uniform(0.40, 0.44)
+    arm_w, back_d = 0.16, 0.25
     arm_h = seat_h + rng.uniform(0.16, 0.22)
     back_h = seat_h + rng.uniform(0.38, 0.45)
     base_h = seat_h - 0.12
@@ -186,8 +186,8 @@ def sofa(xy, yaw: float, rng: np.random.Generator, spacing: float) -> Furniture:
 def chair(xy, yaw: float, rng: np.random.Generator, spacing: float) -> Furniture:
     """Chair: four legs, a seat cushion (8 cm thick, all sides scanned), two back posts and a backrest."""
     w = rng.uniform(0.48, 0.55)
-    d = rng.uniform(0.46, 0.52)
-    seat_h = rng.uniform(0.44, 0.48)
+    d = rng.uniform(0.42, 0.46)
+    seat_h = rng.uniform(0.42, 0.46)
     cushion = 0.08
     back_t = 0.05
     back_top = seat_h + rng.uniform(0.42, 0.50)

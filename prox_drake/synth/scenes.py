@@ -124,15 +124,16 @@ def make_scene(kind: str, rng: np.random.Generator, spacing: float = 0.04) -> Sy
     items = []
     if kind == "living_room":
         W, D = rng.uniform(4.8, 5.6), rng.uniform(4.4, 5.0)
-        items.append(fur.sofa([W * rng.uniform(0.45, 0.55), D - 0.5], 0.0, rng, fs))  # against the far wall
+        items.append(fur.sofa([W * rng.uniform(0.45, 0.55), D - 0.45], 0.0, rng, fs))  # against the far wall
         items.append(fur.table([W - 1.0, D * rng.uniform(0.4, 0.5)], np.pi / 2, rng, fs))
         door_wall = 3
     elif kind == "office":
         W, D = rng.uniform(4.4, 5.0), rng.uniform(4.0, 4.6)
         desk = fur.table([W * rng.uniform(0.4, 0.5), D - 0.45], 0.0, rng, fs, kind="desk")
         items.append(desk)
-        # Desk chair pulled back from the desk, facing it (+y): yaw = pi turns local -y into +y.
-        items.append(fur.chair([desk.top.center[0] + rng.uniform(-0.15, 0.15), D - 1.55], np.pi, rng, fs))
+        # Desk chair pulled back from the left half of the desk, facing it (+y): yaw = pi turns
+        # local -y into +y.  The right half of the desk front stays free (leaning on the desk).
+        items.append(fur.chair([desk.top.center[0] - 0.3, D - 1.45], np.pi, rng, fs))
         # A second chair against the left wall, facing into the room (+x).
         items.append(fur.chair([0.45, D * rng.uniform(0.35, 0.45)], -np.pi / 2, rng, fs))
         door_wall = 1
