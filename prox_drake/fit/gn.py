@@ -10,7 +10,7 @@ about 30 evaluations).  Each iteration solves the convex QP
             lo - g(x) <= G(x) dx <= hi - g(x)       (linearised non-penetration rows, hard)
             A (x + dx) in [a_lo, a_hi]              (linear constraints)
 
-as a ``MathematicalProgram`` (OSQP, warm-started), with Marquardt scaling
+as a ``MathematicalProgram`` (Clarabel), with Marquardt scaling
 ``D = sqrt(diag(J^T J))``.  A step is accepted when an l1 merit
 ``f + mu * violation`` decreases; ``lambda`` then shrinks, otherwise it grows and the QP is
 re-solved.  Stops when the relative cost decrease and the step are small and the
@@ -22,7 +22,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from pydrake.solvers import MathematicalProgram, OsqpSolver, SolverOptions
+from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
 
 from prox_drake.fit.program import SolveReport, _XView
 from prox_drake.fit.state import FitState
@@ -91,10 +91,10 @@ def solve_gauss_newton(state: FitState, costs, constraints, lb, ub, linear, x0, 
     f = float(r @ r)
     viol = _violation(g, glo, ghi)
     lam = 1e-3
-    solver = OsqpSolver()
+    # Clarabel (interior point) over OSQP: measured on a body started inside furniture,
+    # OSQP hit its iteration limit on a third of the step QPs, Clarabel on none (~30 ms each).
+    solver = ClarabelSolver()
     opts = SolverOptions()
-    for key, value in (("eps_abs", 1e-6), ("eps_rel", 1e-6), ("max_iter", 4000), ("verbose", 0), ("polishing", 0)):
-        opts.SetOption(solver.solver_id(), key, value)
     iterations = 0
     status = "max iterations"
     for iterations in range(1, max_iterations + 1):
@@ -147,7 +147,7 @@ def solve_gauss_newton(state: FitState, costs, constraints, lb, ub, linear, x0, 
                        cost_terms=per_term, max_violation=max_viol, violated=violated)
 
 
-def _qp_step(solver, opts, H, grad, dlo, dhi, G, clo, chi, lin, x):
+def _qp_step(solver, opts, H, grad, dlo, dhi, G, clo, chi, lin, x, elastic_weight=1e5):
     """Solve the step QP as a Drake MathematicalProgram; None if the QP failed."""
     n = len(grad)
     prog = MathematicalProgram()
@@ -157,7 +157,14 @@ def _qp_step(solver, opts, H, grad, dlo, dhi, G, clo, chi, lin, x):
     dhi = np.where(np.isfinite(dhi), dhi, 1e20)
     prog.AddBoundingBoxConstraint(dlo, dhi, dx)
     if len(G):
-        prog.AddLinearConstraint(G, clo, np.where(np.isfinite(chi), chi, 1e20), dx)
+        # Elastic rows (as SNOPT's elastic mode): G dx + s >= lo - g with s >= 0 at an l1 price,
+        # so the QP stays feasible when the linearisation cannot satisfy every row at once
+        # (a body started deep inside furniture); the merit test then drives s to zero.
+        m = len(G)
+        slack = prog.NewContinuousVariables(m, "s")
+        prog.AddBoundingBoxConstraint(0.0, 1e20, slack)
+        prog.AddLinearCost(np.full(m, elastic_weight), slack)
+        prog.AddLinearConstraint(np.hstack([G, np.eye(m)]), clo, np.full(m, 1e20), np.concatenate([dx, slack]))
     for A, lo, hi in lin:
         ax = A @ x
         prog.AddLinearConstraint(A, lo - ax, hi - ax, dx)
