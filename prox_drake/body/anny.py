@@ -264,10 +264,14 @@ class AnnyModel(BodyModel):
     def _build_identity(self, shape: np.ndarray) -> Identity:
         a = self._a
         C, dC = phenotype_coefficients(shape, a["phenotype_mask"])
-        heads = a["template_bone_heads"] + np.tensordot(C, a["bone_heads_blendshapes"], axes=(0, 0))
-        tails = a["template_bone_tails"] + np.tensordot(C, a["bone_tails_blendshapes"], axes=(0, 0))
-        dheads = np.einsum("cs,cjd->jsd", dC, a["bone_heads_blendshapes"])
-        dtails = np.einsum("cs,cjd->jsd", dC, a["bone_tails_blendshapes"])
+        # The multilinear blend leaves most of the 624 coefficients (and derivatives) at zero:
+        # contract over the live ones only (~10x faster per new shape).
+        live = np.flatnonzero((C != 0) | np.any(dC != 0, axis=1))
+        Bh, Bt = a["bone_heads_blendshapes"][live], a["bone_tails_blendshapes"][live]
+        heads = a["template_bone_heads"] + np.tensordot(C[live], Bh, axes=(0, 0))
+        tails = a["template_bone_tails"] + np.tensordot(C[live], Bt, axes=(0, 0))
+        dheads = np.einsum("cs,cjd->jsd", dC[live], Bh)
+        dtails = np.einsum("cs,cjd->jsd", dC[live], Bt)
         R, dR = lbs.rest_frames_from_heads_tails(
             heads.astype(float), tails.astype(float), a["bone_rolls_rotmat"].astype(float),
             a["degenerate_rotation"].astype(float), dheads, dtails, a["y_axis"].astype(float),

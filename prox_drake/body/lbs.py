@@ -193,7 +193,8 @@ class PointSet:
         hit = self._cache.get("P")
         if hit is not None and hit[0] == key:
             return hit[1]
-        P = self.P0 + np.tensordot(coeffs, self.basis, axes=(0, 0))
+        live = np.flatnonzero(coeffs)  # blend coefficients are mostly zero (ANNY)
+        P = self.P0 + np.tensordot(coeffs[live], self.basis[live], axes=(0, 0))
         self._cache["P"] = (key, P)
         return P
 
@@ -201,7 +202,8 @@ class PointSet:
         """(N, Ks, 3, S) derivative of the rest positions for dC/ds (C, S)."""
         if self.basis is None:
             return np.zeros(self.P0.shape + (dcoeffs.shape[1],))
-        return np.tensordot(self.basis, dcoeffs, axes=(0, 0))
+        live = np.flatnonzero(np.any(dcoeffs != 0, axis=1))
+        return np.tensordot(self.basis[live], dcoeffs[live], axes=(0, 0))
 
     def active_weights(self, subtree: np.ndarray, active: np.ndarray) -> np.ndarray:
         """(N, A, K) weight of each slot that lies in the subtree of each active joint."""

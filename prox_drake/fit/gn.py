@@ -73,7 +73,7 @@ def _violation(g, lo, hi) -> float:
 
 
 def solve_gauss_newton(state: FitState, costs, constraints, lb, ub, linear, x0, max_iterations: int = 30,
-                       ftol: float = 1e-5, xtol: float = 1e-6, feasibility: float = 1e-4,
+                       ftol: float = 1e-4, xtol: float = 1e-6, feasibility: float = 1e-4,
                        merit_weight: float = 1e5) -> SolveReport:
     """Minimise the stacked least-squares costs subject to the constraints (see module doc)."""
     t0 = time.perf_counter()
