@@ -69,7 +69,7 @@ class PseudoNormalSDF:
         # opposite corner c: (F[c+1], F[c+2]).
         edges = np.stack([F[:, [1, 2]], F[:, [2, 0]], F[:, [0, 1]]], axis=1).reshape(-1, 2)
         edges.sort(axis=1)
-        uniq, emap = np.unique(edges, axis=0, return_inverse=True)
+        uniq, emap = np.unique(edges[:, 0] * len(V) + edges[:, 1], return_inverse=True)  # 1-D key: fast
         en = np.zeros((len(uniq), 3))
         np.add.at(en, emap.ravel(), np.repeat(fn, 3, axis=0))
         self.edge_normals = _normalize(en)
