@@ -87,6 +87,7 @@ class Placed:
     out: object
     contact_parts: list = field(default_factory=list)
     penetration: float = 0.0
+    extra: dict = field(default_factory=dict)
 
 
 class Placer:
@@ -180,12 +181,13 @@ class Placer:
         return p
 
     # -- actions ----------------------------------------------------------------------------
-    def standing(self, shape, pose, xy, yaw) -> Placed | None:
+    def standing(self, shape, pose, xy, yaw, required=("L_Leg", "R_Leg"), optional=()) -> Placed | None:
+        """Drop a standing (or walking) pose at xy with heading yaw onto the floor."""
         p = self.params(shape, pose, Rz(yaw), [xy[0], xy[1], 1.1])
         res = self.drop(p)
         if res is None:
             return None
-        return self.finish(*res, required=("L_Leg", "R_Leg"))
+        return self.finish(*res, required=required, optional=optional)
 
     def sitting(self, shape, seat, rng, lean_back=None, back_gap=None) -> Placed | None:
         """Seat a body on a :class:`~prox_drake.synth.furniture.Seat` (see module docstring)."""

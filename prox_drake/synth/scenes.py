@@ -39,6 +39,7 @@ class SynthScene:
         furniture: the pieces, with seats / tops.
         walls: list of (point (3,), inward normal (3,)) of the four wall planes.
         door: (wall index, centre along the wall (m)).
+        face_colors: (F, 3) uint8 RGB per face (for the rendered colour images).
     """
 
     name: str
@@ -48,6 +49,7 @@ class SynthScene:
     furniture: list
     walls: list = field(default_factory=list)
     door: tuple = (0, 0.0)
+    face_colors: np.ndarray | None = None
 
     def pieces(self, kind: str) -> list:
         return [f for f in self.furniture if f.kind == kind]
@@ -102,14 +104,16 @@ def _room_parts(W: float, D: float, spacing: float, door_wall: int, door_c: floa
     return parts, planes
 
 
-def _soup(parts) -> trimesh.Trimesh:
-    verts, faces, off = [], [], 0
-    for V, F in parts:
+def _soup(parts, colors) -> tuple[trimesh.Trimesh, np.ndarray]:
+    """One mesh from (V, F) parts (no welding) and its (F, 3) uint8 face colours."""
+    verts, faces, fcol, off = [], [], [], 0
+    for (V, F), c in zip(parts, colors):
         verts.append(V)
         faces.append(F + off)
+        fcol.append(np.tile(np.asarray(c, np.uint8), (len(F), 1)))
         off += len(V)
     V = np.concatenate(verts).astype(np.float32).astype(np.float64)  # what a float32 ply stores
-    return trimesh.Trimesh(V, np.concatenate(faces).astype(np.int64), process=False)
+    return trimesh.Trimesh(V, np.concatenate(faces).astype(np.int64), process=False), np.concatenate(fcol)
 
 
 def make_scene(kind: str, rng: np.random.Generator, spacing: float = 0.04) -> SynthScene:
@@ -153,4 +157,9 @@ def make_scene(kind: str, rng: np.random.Generator, spacing: float = 0.04) -> Sy
     door_c = rng.uniform(0.8, 1.2) if door_wall != 0 else wall_len - rng.uniform(0.8, 1.2)
     shell, planes = _room_parts(W, D, spacing, door_wall, door_c)
     parts = shell + [p for f in items for p in f.parts]
-    return SynthScene(SCENE_NAMES[kind], kind, _soup(parts), size, items, planes, (door_wall, door_c))
+    colors = [(150, 130, 110)] + [(205, 200, 190)] * 4
+    for f in items:
+        c = rng.integers(60, 200, 3)
+        colors += [c] * len(f.parts)
+    mesh, face_colors = _soup(parts, colors)
+    return SynthScene(SCENE_NAMES[kind], kind, mesh, size, items, planes, (door_wall, door_c), face_colors)

@@ -1,0 +1,69 @@
+"""Generate a synthetic PROX-layout benchmark with ground truth.
+
+Usage::
+
+    python programs/make_synthetic.py --out data/synthetic --seed 0
+    python programs/make_synthetic.py --out /tmp/syn --quick
+
+Writes scenes/, sdf/, cam2world/, calibration/, keypoints/, recordings/ (Color, Depth,
+BodyIndexColor; mirrored as PROX stores them) and ground_truth/<rec>/<frame>.npz + meta.json.
+Default size: 4 scenes x 1 still recording x 20 frames + 3 sequences x 60 frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from prox_drake.synth.generate import SCENE_KINDS, SEQUENCE_KINDS, SynthConfig, dumps, generate
+from prox_drake.synth.keypoints import NoiseConfig
+
+
+def _list(text: str, allowed: tuple) -> tuple:
+    items = tuple(t for t in text.replace(",", " ").split() if t)
+    if items == ("none",):
+        return ()
+    bad = [t for t in items if t not in allowed]
+    if bad:
+        raise argparse.ArgumentTypeError(f"unknown {bad}; choose from {', '.join(allowed)} (or 'none')")
+    return items
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", required=True, type=Path, help="output dataset folder")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--scenes", type=lambda t: _list(t, SCENE_KINDS), default=SCENE_KINDS,
+                    help=f"comma-separated scene kinds ({', '.join(SCENE_KINDS)})")
+    ap.add_argument("--frames", type=int, default=20, help="frames per still recording (0: no still recordings)")
+    ap.add_argument("--sequences", type=lambda t: _list(t, SEQUENCE_KINDS), default=SEQUENCE_KINDS,
+                    help=f"comma-separated sequences ({', '.join(SEQUENCE_KINDS)}) or 'none'")
+    ap.add_argument("--sequence-frames", type=int, default=60, help="frames per sequence (30 fps)")
+    ap.add_argument("--sdf-dim", type=int, default=128, help="SDF grid samples per axis")
+    ap.add_argument("--image-scale", type=float, default=0.25,
+                    help="render colour/mask at this fraction of 1920x1080, then upsample")
+    ap.add_argument("--no-depth", action="store_true", help="skip the Depth/ images")
+    ap.add_argument("--keypoint-sigma", type=float, default=3.0, help="keypoint pixel noise (std, px)")
+    ap.add_argument("--quick", action="store_true",
+                    help="tiny dataset for tests (1 scene, 2 frames, sdf-dim 64, image-scale 0.1) unless overridden")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    given = {a.lstrip("-").replace("-", "_") for a in (argv if argv is not None else sys.argv[1:]) if a.startswith("--")}
+    noise = NoiseConfig(sigma_px=args.keypoint_sigma)
+    if args.quick:
+        over = {k: getattr(args, k) for k in ("scenes", "frames", "sequences", "sequence_frames", "sdf_dim", "image_scale")
+                if k in given}
+        cfg = SynthConfig.quick(args.out, args.seed, noise=noise, depth=not args.no_depth,
+                                progress=not args.no_progress, **over)
+    else:
+        cfg = SynthConfig(args.out, args.seed, scenes=args.scenes, frames=args.frames, sequences=args.sequences,
+                          sequence_frames=args.sequence_frames, sdf_dim=args.sdf_dim, image_scale=args.image_scale,
+                          depth=not args.no_depth, noise=noise, progress=not args.no_progress)
+    summary = generate(cfg)
+    print(dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
