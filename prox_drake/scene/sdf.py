@@ -28,7 +28,7 @@ from ..errors import InputError, SceneError
 from ..paths import atomic_save_npy, atomic_write_json, cache_dir
 from .mesh import mesh_hash, mesh_path, validate_mesh
 
-BUILD_VERSION = "adaptive-pseudonormal-v1"  # part of the cache key; bump when values change
+BUILD_VERSION = "adaptive-pseudonormal-v2"  # part of the cache key; bump when values change
 
 
 class SDFGrid:
