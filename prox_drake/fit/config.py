@@ -65,7 +65,8 @@ class SolverConfig:
     """Solver choice and options.
 
     Attributes:
-        name: "snopt" (default), "ipopt", or "gn" (Gauss-Newton SQP over Drake QPs).
+        name: "snopt" (default), "ipopt", "gn" (Gauss-Newton SQP over Drake QPs) or "lbfgs"
+            (scipy L-BFGS-B on costs only: the PROX-style penalty baseline).
         options: extra solver options (Drake option keys of that solver).
         feasibility: constraint violation above which a binding is reported violated.
     """
@@ -84,7 +85,9 @@ class FitConfig:
             "proxd" (all).
         stages: the schedule.
         solver: solver settings.
-        penetration: "constraint" (hard, default) or "penalty" (PROX-style cost).
+        penetration: "constraint" (hard, default), "penalty" (PROX-style squared-hinge cost,
+            weight ``penalty_weight``) or "off" (scene modes without E_P, for ablations).
+        contact: whether E_C is on in scene modes (off for ablations).
         penetration_tolerance: metres a vertex may be inside the scene.
         penetration_vertices: how many body vertices carry non-penetration rows before
             screening (farthest-point sample of the skin).
@@ -100,6 +103,8 @@ class FitConfig:
     stages: tuple[Stage, ...] = field(default_factory=default_stages)
     solver: SolverConfig = field(default_factory=SolverConfig)
     penetration: str = "constraint"
+    contact: bool = True
+    penalty_weight: float = 1e4
     penetration_tolerance: float = 0.005
     penetration_vertices: int = 1500
     screen_distance: float = 0.15
@@ -116,8 +121,8 @@ class FitConfig:
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        if self.penetration not in ("constraint", "penalty"):
-            raise ValueError("penetration must be 'constraint' or 'penalty'")
+        if self.penetration not in ("constraint", "penalty", "off"):
+            raise ValueError("penetration must be 'constraint', 'penalty' or 'off'")
 
     @property
     def uses_scene(self) -> bool:

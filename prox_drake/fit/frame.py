@@ -21,6 +21,7 @@ from prox_drake.errors import NoPersonError
 from prox_drake.fit import terms as T
 from prox_drake.fit.config import FitConfig, Stage
 from prox_drake.fit.gn import solve_gauss_newton
+from prox_drake.fit.lbfgs import solve_lbfgs
 from prox_drake.fit.program import SolveReport, build_program, solve
 from prox_drake.fit.state import FitState
 from prox_drake.rotations import log, rodrigues
@@ -209,14 +210,16 @@ def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: Fi
                                        rho=config.depth_rho, weight=stage.depth_weight))
     if config.uses_scene and stage.scene and data.scene is not None:
         sdf = data.scene.sdf
-        costs.append(T.Contact(sdf, ctx["contact_points"], ctx["contact_normals"], rho=config.contact_rho,
-                               angle=config.contact_angle, weight=stage.contact_weight))
-        pen = T.Penetration(sdf, ctx["pen_points"], tolerance=config.penetration_tolerance)
-        if config.penetration == "constraint":
-            constraints.append(pen)
-        else:
-            pen.weight = ctx.get("penalty_weight", 1e4)
-            costs.append(pen)
+        if config.contact:
+            costs.append(T.Contact(sdf, ctx["contact_points"], ctx["contact_normals"], rho=config.contact_rho,
+                                   angle=config.contact_angle, weight=stage.contact_weight))
+        if config.penetration != "off":
+            pen = T.Penetration(sdf, ctx["pen_points"], tolerance=config.penetration_tolerance)
+            if config.penetration == "constraint":
+                constraints.append(pen)
+            else:
+                pen.weight = config.penalty_weight
+                costs.append(pen)
     return costs, constraints, linear
 
 
@@ -291,14 +294,17 @@ def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, 
     state = FitState(model, layout, params)
     scene_on = config.uses_scene and stage.scene and data.scene is not None
     extra = np.zeros(0, dtype=int)
+    t_stage = time.perf_counter()
     for round_ in range(3):  # active-set rounds: add vertices found penetrating, re-solve
-        if scene_on:
+        if scene_on and config.penetration != "off":
             ctx["pen_points"] = _screened_penetration_points(model, params, data.scene.sdf, ctx["pen_candidates"],
                                                              config, extra)
         costs, constraints, linear = _stage_terms(model, state, layout, stage, data, config, ctx)
         lb, ub = layout.bounds()
         x0 = np.clip(layout.pack(params), lb, ub)
-        if config.solver.name == "gn":
+        if config.solver.name == "lbfgs":
+            report = solve_lbfgs(state, costs, lb, ub, x0, max_iterations=stage.max_iterations)
+        elif config.solver.name == "gn":
             report = solve_gauss_newton(state, costs, constraints, lb, ub, linear, x0,
                                         max_iterations=stage.gn_iterations, feasibility=config.solver.feasibility)
         else:
@@ -319,4 +325,6 @@ def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, 
         if len(new) == 0:
             break
         extra = np.union1d(extra, new)
+    report.time = time.perf_counter() - t_stage  # all rounds
+    report.rounds = round_ + 1
     return params, report

@@ -32,6 +32,7 @@ def _stack_residuals(state: FitState, costs, x: np.ndarray, with_jacobian: bool 
     layout = state.layout
     n = layout.size
     state.at(x)
+    state.want_jacobian = with_jacobian
     view = _XView(n)
     view.x[:] = x
     rs, Js, per_term = [], [], {}
@@ -46,13 +47,15 @@ def _stack_residuals(state: FitState, costs, x: np.ndarray, with_jacobian: bool 
             full = np.zeros((len(s), n))
             full[:, vars_] = w * J
             Js.append(full)
+    state.want_jacobian = True
     r = np.concatenate(rs) if rs else np.zeros(0)
     J = np.concatenate(Js) if with_jacobian and Js else np.zeros((len(r), n))
     return r, J, per_term
 
 
-def _constraints(state: FitState, constraints, x: np.ndarray):
+def _constraints(state: FitState, constraints, x: np.ndarray, with_jacobian: bool = True):
     state.at(x)
+    state.want_jacobian = with_jacobian
     gs, Gs, los, his = [], [], [], []
     for term in constraints:
         g, G = term.values(state)
@@ -60,6 +63,7 @@ def _constraints(state: FitState, constraints, x: np.ndarray):
         full = np.zeros((len(g), state.layout.size))
         full[:, term.variables(state.layout)] = G
         gs.append(g), Gs.append(full), los.append(lo), his.append(hi)
+    state.want_jacobian = True
     if not gs:
         z = np.zeros(0)
         return z, np.zeros((0, state.layout.size)), z, z
@@ -111,7 +115,7 @@ def solve_gauss_newton(state: FitState, costs, constraints, lb, ub, linear, x0, 
                 continue
             x_new = np.clip(x + dx, lb, ub)
             r_new, _, _ = _stack_residuals(state, costs, x_new, with_jacobian=False)
-            g_new, _, _, _ = _constraints(state, constraints, x_new) if constraints else (np.zeros(0),) * 4
+            g_new = _constraints(state, constraints, x_new, with_jacobian=False)[0] if constraints else np.zeros(0)
             f_new = float(r_new @ r_new)
             viol_new = _violation(g_new, glo, ghi)
             if f_new + merit_weight * viol_new < f + merit_weight * viol:
@@ -130,7 +134,8 @@ def solve_gauss_newton(state: FitState, costs, constraints, lb, ub, linear, x0, 
         f = float(r @ r)
         viol = _violation(g, glo, ghi)
         small_viol = len(g) == 0 or float(np.max(np.maximum(glo - g, 0.0), initial=0.0)) <= feasibility
-        if small_viol and (df <= ftol * max(f, 1e-12) or step <= xtol * (1.0 + np.linalg.norm(x))):
+        # A restoration step may raise f (the merit fell through the violation): not converged.
+        if small_viol and (0.0 <= df <= ftol * max(f, 1e-12) or step <= xtol * (1.0 + np.linalg.norm(x))):
             status = "converged"
             break
     max_viol = 0.0

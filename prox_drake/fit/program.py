@@ -140,7 +140,8 @@ class SolveReport:
         solver: name; iterations: major iterations (from the solver log; -1 if unknown);
         time: wall seconds; cost_terms: term name -> cost at the solution;
         max_violation: largest constraint violation (>= 0), over every binding;
-        violated: names of bindings violated by more than ``feasibility``.
+        violated: names of bindings violated by more than ``feasibility``;
+        rounds: active-set rounds of the stage (non-penetration rows added between rounds).
     """
 
     x: np.ndarray
@@ -152,6 +153,7 @@ class SolveReport:
     cost_terms: dict
     max_violation: float
     violated: list
+    rounds: int = 1
 
 
 def solve(program: Program, x0: np.ndarray, solver: str = "snopt", options: dict | None = None,

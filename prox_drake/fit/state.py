@@ -28,6 +28,8 @@ class FitState:
         self._x: np.ndarray | None = None
         self._cache: dict = {}
         self.evaluations = 0  # number of distinct iterates posed (for reports)
+        # Line searches need values only: terms then get zero Jacobians (broadcast, no work).
+        self.want_jacobian = True
 
     def at(self, x: np.ndarray) -> "FitState":
         """Move to ``x`` (no work if it is the current iterate)."""
@@ -55,7 +57,13 @@ class FitState:
         return self._cache[key]
 
     def points(self, points: lbs.PointSet, with_jacobian: bool = True):
-        """Positions (N, 3) and, with ``with_jacobian``, Jacobian (N, 3, layout.size)."""
+        """Positions (N, 3) and, with ``with_jacobian``, Jacobian (N, 3, layout.size).
+
+        With ``want_jacobian`` False the Jacobian is a read-only zero array (values-only
+        evaluation for line searches)."""
+        if with_jacobian and not self.want_jacobian:
+            x = self.points(points, with_jacobian=False)
+            return x, np.broadcast_to(np.zeros(1), (len(x), 3, self.layout.size))
         key = ("pts", id(points), with_jacobian)
         hit = self._cache.get(key)
         if hit is None:
@@ -71,6 +79,9 @@ class FitState:
 
     def joints(self):
         """Joint positions (J, 3) and Jacobian (J, 3, n)."""
+        if not self.want_jacobian:
+            x = self.model.forward(self.params, vertex_ids=[0]).joints
+            return x, np.broadcast_to(np.zeros(1), (len(x), 3, self.layout.size))
         if "joints" not in self._cache:
             self._cache["joints"] = self.model.joints_jacobian(self.params, self.layout)
         return self._cache["joints"]
