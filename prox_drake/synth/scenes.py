@@ -137,20 +137,20 @@ def make_scene(kind: str, rng: np.random.Generator, spacing: float = 0.04) -> Sy
         items.append(desk)
         # Desk chair pulled back from the left half of the desk, facing it (+y): yaw = pi turns
         # local -y into +y.  The right half of the desk front stays free (leaning on the desk).
-        items.append(fur.chair([desk.top.center[0] - 0.3, D - 1.45], np.pi, rng, fs))
+        items.append(fur.chair([desk.top.center[0] - 0.3, D - 1.75], np.pi, rng, fs))
         # A second chair against the left wall, facing into the room (+x).
-        items.append(fur.chair([0.45, D * rng.uniform(0.35, 0.45)], -np.pi / 2, rng, fs))
+        items.append(fur.chair([0.45, D * rng.uniform(0.35, 0.45)], np.pi / 2, rng, fs))
         door_wall = 1
     elif kind == "bedroom":
         W, D = rng.uniform(4.2, 4.8), rng.uniform(4.2, 4.8)
         L = rng.uniform(2.0, 2.15)
         items.append(fur.bed([W * rng.uniform(0.45, 0.55), D - L / 2 - 0.07], 0.0, rng, fs, length=L))
-        items.append(fur.chair([W - 0.45, D * rng.uniform(0.3, 0.4)], np.pi / 2, rng, fs))  # facing -x
+        items.append(fur.chair([W - 0.45, D * rng.uniform(0.3, 0.4)], -np.pi / 2, rng, fs))  # facing -x
         door_wall = 0
     else:  # open_area
         W, D = rng.uniform(6.5, 7.5), rng.uniform(5.5, 6.5)
         items.append(fur.table([W - 1.0, D - 0.7], 0.0, rng, fs))
-        items.append(fur.chair([0.5, D - 1.0], -np.pi / 2, rng, fs))
+        items.append(fur.chair([0.5, D - 1.0], np.pi / 2, rng, fs))
         door_wall = 0
     size = np.array([W, D])
     wall_len = W if door_wall in (0, 2) else D
