@@ -173,6 +173,23 @@ class Placer:
         parts = [n for n in list(required) + list(optional) if g[n] <= CONTACT_DIST - 0.001]
         return Placed(params, out, parts, pen)
 
+    def flat_feet(self, params, sides=("L", "R")):
+        """Set the ankles so each foot keeps its rest orientation up to the global rotation
+        (soles exactly level, toes forward): solves ``RG_foot = R_global`` for the local ankle
+        rotation from the parent's posed frame.  Returns new params."""
+        from prox_drake.body.lbs import rodrigues
+
+        p = params.copy()
+        ident, kin = self.m.kinematics(p)
+        Rw = rodrigues(np.asarray(p.global_rotation, float)[None])[0]
+        for s in sides:
+            j = self.m.joint_index(f"foot.{s}")
+            par = self.m.parents[j]
+            Rr = ident.rest.R[j]
+            Rp = Rr.T @ kin.RG[par].T @ Rw @ Rr
+            p.pose[j] = Rotation.from_matrix(Rp).as_rotvec()
+        return p
+
     def params(self, shape, pose, rotation, xyz) -> object:
         p = self.m.rest_params(shape)
         p.pose = np.asarray(pose, float).copy()

@@ -87,31 +87,51 @@ def standing(kit: PoseKit, rng: np.random.Generator) -> np.ndarray:
     return p
 
 
-def walking(kit: PoseKit, phase: float, style: dict) -> np.ndarray:
-    """Gait pose at ``phase`` (rad) of the left leg: 0 = left heel strike (left leg forward),
-    [0, pi) = left stance, [pi, 2 pi) = left swing.  The right leg runs half a cycle behind.
+STANCE = 0.6  # fraction of the gait cycle a foot is on the floor (two 10 % double supports)
 
-    Stance legs straighten to the same angle at the switch (both feet flat on the floor),
-    knee flexion uses sin^2 bumps so every joint angle is C1-smooth in the phase.
-    ``style``: ``hip`` (amplitude, rad), ``knee`` (swing peak), ``arm`` (swing amplitude),
-    ``lower`` (arm lowering), ``elbow``.
+
+def _hip_angle(u: float, A: float) -> float:
+    """Hip flexion (rad, + = forward) at cycle fraction u in [0, 1) (0 = heel strike).
+
+    Stance: linear extension from +A to -A (constant speed, so the planted leg moves the
+    pelvis steadily and, in double support, both legs extend at the same rate: both feet can
+    stay planted).  Swing: the C1 Hermite cubic from -A back to +A that leaves and arrives
+    with the stance speed, so the landing foot has no speed relative to the floor.
+    """
+    v = -2.0 * A / STANCE
+    if u < STANCE:
+        return A + v * u
+    s = (u - STANCE) / (1.0 - STANCE)
+    m = v * (1.0 - STANCE)
+    h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
+    return h00 * -A + h10 * m + h01 * A + h11 * m
+
+
+def walking(kit: PoseKit, phase: float, style: dict) -> np.ndarray:
+    """Gait pose at ``phase`` (rad) of the left leg's cycle: 0 = left heel strike; the left
+    foot is on the floor for the first :data:`STANCE` of the cycle.  The right leg runs half
+    a cycle behind.  Knee flexion uses sin^2 bumps (small in stance, ``knee`` peak in swing),
+    so every angle is C1 in the phase; ankles are set flat by the caller
+    (:meth:`Placer.flat_feet`).  ``style``: ``hip`` (amplitude, rad), ``knee``,
+    ``stance_knee``, ``arm`` (swing amplitude), ``lower`` (arm lowering), ``elbow``.
     """
     p = kit.zeros()
-    for s, psi in (("L", phase), ("R", phase + np.pi)):
-        psi = np.mod(psi, 2 * np.pi)
-        hip = style["hip"] * np.cos(psi)  # + = forward: max at heel strike, min at toe-off
-        if psi < np.pi:
-            knee = style["stance_knee"] * np.sin(psi) ** 2
+    for s, off in (("L", 0.0), ("R", 0.5)):
+        u = np.mod(phase / (2 * np.pi) + off, 1.0)
+        hip = _hip_angle(u, style["hip"])
+        if u < STANCE:
+            knee = style["stance_knee"] * np.sin(np.pi * u / STANCE) ** 2
         else:
-            knee = style["knee"] * np.sin(psi - np.pi) ** 2
+            knee = style["knee"] * np.sin(np.pi * (u - STANCE) / (1 - STANCE)) ** 2
         kit.leg(p, s, hip, knee)
-        kit.arm(p, s, -style["arm"] * np.cos(psi), style["lower"], style["elbow"] + 0.15 * (1 - np.cos(psi)))
+        c = np.cos(2 * np.pi * u)
+        kit.arm(p, s, -style["arm"] * c, style["lower"], style["elbow"] + 0.15 * (1 - c))
     kit.spine(p, 0.05, 0.08 * np.cos(phase))
     return p
 
 
 def walk_style(rng: np.random.Generator) -> dict:
-    return {"hip": rng.uniform(0.3, 0.38), "knee": rng.uniform(0.95, 1.15), "stance_knee": rng.uniform(0.08, 0.15),
+    return {"hip": rng.uniform(0.3, 0.38), "knee": rng.uniform(0.95, 1.15), "stance_knee": rng.uniform(0.05, 0.1),
             "arm": rng.uniform(0.2, 0.35), "lower": rng.uniform(0.45, 0.6), "elbow": rng.uniform(0.15, 0.35)}
 
 

@@ -1,9 +1,10 @@
 """Motion sequences at 30 fps (W frame, metres): walking, sitting down, standing up.
 
 * walk: the gait of :func:`prox_drake.synth.poses.walking` along a straight floor path.
-  The stance foot (left for phase in [0, pi)) is planted: the root translation is solved per
-  frame so the stance sole's centroid keeps its world xy; at a stance switch (both feet flat,
-  hips at their extremes, so zero angular velocity) the new foot's position is recorded.  The
+  The stance foot (the lower sole; it changes when the other sole lands 2 mm lower) is
+  planted: the root translation is solved per frame so the stance sole's centroid keeps its
+  world xy; at a switch (both feet flat, hips at their extremes, so zero angular velocity)
+  the new foot's position is recorded.  The
   height puts the lowest vertex on the floor.  No skating, no penetration.
 * sit_down: stand in front of a seat -> crouch with a forward lean -> seated (the placement of
   :meth:`Placer.sitting`); keyframes blended with a smoothstep, the feet anchored at the
@@ -34,10 +35,17 @@ def walk(pl: Placer, shape, start_xy, yaw: float, n: int, rng: np.random.Generat
     frames = []
     for f in range(n):
         phase = phase0 + 2 * np.pi * f / (FPS * period)
-        stance = "L" if np.mod(phase, 2 * np.pi) < np.pi else "R"
-        p = pl.params(shape, P.walking(pl.kit, phase, style), R, [0, 0, 0])
+        p = pl.flat_feet(pl.params(shape, P.walking(pl.kit, phase, style), R, [0, 0, 0]))
         o = pl.forward(p)
         a = {s: o.vertices[ids].mean(axis=0)[:2] for s, ids in soles.items()}
+        low = {s: o.vertices[ids, 2].min() for s, ids in soles.items()}
+        # The planted foot is the lower one; switch (with 2 mm hysteresis) when the other lands.
+        lower = "L" if low["L"] <= low["R"] else "R"
+        if prev is None:
+            stance = lower
+        else:
+            other = "R" if prev == "L" else "L"
+            stance = other if low[other] < low[prev] - 0.002 else prev
         if anchor is None:
             t_xy = np.asarray(start_xy, float)
             anchor = a[stance] + t_xy
