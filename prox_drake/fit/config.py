@@ -107,7 +107,7 @@ class FitConfig:
     penalty_weight: float = 1e4
     penetration_tolerance: float = 0.005
     penetration_vertices: int = 1500
-    screen_distance: float = 0.15
+    screen_distance: float = 0.06
     contact_parts: tuple[str, ...] = ("L_Hand", "R_Hand", "L_Leg", "R_Leg", "gluteus", "back", "thighs")
     contact_rho: float = 0.05
     contact_angle: float = 45.0

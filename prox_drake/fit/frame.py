@@ -168,20 +168,48 @@ def initial_params(model: BodyModel, data: FrameData, config: FitConfig) -> list
     away = have("LShoulder") and have("RShoulder") and kp[_IDX["LShoulder"], 0] < kp[_IDX["RShoulder"], 0]
     shoulder_px = (np.linalg.norm(kp[_IDX["LShoulder"], :2] - kp[_IDX["RShoulder"], :2])
                    if have("LShoulder") and have("RShoulder") else 0.0)
-    candidates = []
-    for label, sign in (("front", 1.0), ("back", -1.0)):
-        f = facing * (sign if not away else -sign)
-        left = np.cross(up, f)
-        R_world = np.stack([left, f, up], axis=1)  # columns: images of body left, forward, up
-        R_body = np.stack([model.body_left, model.body_forward, model.body_up], axis=1)
+    R_body = np.stack([model.body_left, model.body_forward, model.body_up], axis=1)
+    torso_rest = np.mean([rest_kp[_IDX[n]] for n in torso], axis=0)
+
+    def candidate(label, forward, body_up, upright):
+        R_world = np.stack([np.cross(body_up, forward), forward, body_up], axis=1)  # left, forward, up
         p = base.copy()
         p.global_rotation = log(R_world @ R_body.T)
-        torso_rest = np.mean([rest_kp[_IDX[n]] for n in torso], axis=0)
         p.translation = centre_W - rodrigues(p.global_rotation) @ torso_rest
-        candidates.append((label, p, depth))
+        return (label, p, depth, upright)
+
+    head_W = _lying_head_direction(kp, cam, depth, up)
+    if head_W is not None:
+        # The 2D torso lies closer to the image horizontal than to the vertical: the person
+        # is lying (on a bed, a sofa), so try face-up and face-down, and no upright prior.
+        return [candidate("lying face up", up, head_W, False), candidate("lying face down", -up, head_W, False)]
+    candidates = []
+    for label, sign in (("front", 1.0), ("back", -1.0)):
+        candidates.append(candidate(label, facing * (sign if not away else -sign), up, True))
     if shoulder_px >= config.orientation_flip_threshold:
         candidates = candidates[:1]
     return candidates
+
+
+def _lying_head_direction(kp, cam: Camera, depth: float, up: np.ndarray, max_tilt_deg: float = 50.0):
+    """World horizontal direction from hips to shoulders when the 2D torso is more horizontal
+    than ``max_tilt_deg`` from the image vertical; None for an upright torso."""
+    have = lambda n: kp[_IDX[n], 2] > 0  # noqa: E731
+    sh = [kp[_IDX[n], :2] for n in ("LShoulder", "RShoulder") if have(n)]
+    hp = [kp[_IDX[n], :2] for n in ("LHip", "RHip", "MidHip") if have(n)]
+    if not sh or not hp:
+        return None
+    a, b = np.mean(sh, axis=0), np.mean(hp, axis=0)
+    d = a - b
+    if np.linalg.norm(d) < 5 or np.degrees(np.arctan2(abs(d[0]), abs(d[1]))) < max_tilt_deg:
+        return None
+    axis = cam.R_WC[:, 2]
+    rays = cam.pixel_rays(np.stack([a, b]))
+    pts = cam.p_WC + rays * (depth / (rays @ axis))[:, None]
+    h = pts[0] - pts[1]
+    h -= (h @ up) * up
+    n = np.linalg.norm(h)
+    return None if n < 1e-6 else h / n
 
 
 # ----------------------------------------------------------------------------- terms per stage
@@ -195,7 +223,7 @@ def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: Fi
                                         weight=stage.data_weight))
     if stage.free_body and stage.pose_prior > 0:
         costs.append(T.PosePrior(layout, weight=stage.pose_prior))
-    if layout.spec.free_global_rotation and stage.upright_prior > 0:
+    if layout.spec.free_global_rotation and stage.upright_prior > 0 and ctx.get("upright", True):
         costs.append(T.UprightPrior(layout, model.body_up, _world_up(data.camera), weight=stage.upright_prior))
     if stage.free_shape and stage.shape_prior > 0:
         costs.append(T.ShapePrior(layout, mean=model.default_shape, std=np.full(model.n_shape, 0.15),
@@ -221,6 +249,39 @@ def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: Fi
                 pen.weight = config.penalty_weight
                 costs.append(pen)
     return costs, constraints, linear
+
+
+def _max_penetration(model, params, sdf, ids) -> float:
+    return float(max(-sdf.query(model.forward(params, vertex_ids=ids).vertices).min(), 0.0))
+
+
+def scene_depth_search(model, params, data: FrameData, config: FitConfig, ctx: dict,
+                       scales=np.linspace(0.75, 1.3, 23)) -> BodyParams:
+    """Slide the body along the camera ray through its root to the depth the scene supports.
+
+    A single view fixes the body's image, not its depth; the scene tells which depths are
+    possible.  For each candidate depth (a scale of the camera-to-root distance, so the image
+    barely changes) we score ``100 * penetration + contact distance`` (summed penetration of the
+    non-penetration candidates, mean clipped distance of the contact vertices to the scene)
+    and keep the best, preferring the current depth on ties.
+    """
+    sdf = data.scene.sdf
+    cam = data.camera.p_WC
+    root = params.translation  # ANNY: the root joint is at the translation
+    pen_ids, contact_ids = ctx["pen_candidates"], ctx["contact_points"].ids
+    v_pen = model.forward(params, vertex_ids=pen_ids).vertices
+    v_con = model.forward(params, vertex_ids=contact_ids).vertices
+    best, best_score = 1.0, None
+    for s in np.concatenate([[1.0], scales]):
+        shift = (s - 1.0) * (root - cam)
+        pen = np.maximum(-sdf.query(v_pen + shift) - config.penetration_tolerance, 0.0).sum()
+        contact = np.minimum(np.abs(sdf.query(v_con + shift)), 0.3).mean() if config.contact else 0.0
+        score = 100.0 * pen + contact + 0.02 * abs(s - 1.0)  # small preference for the image's depth
+        if best_score is None or score < best_score - 1e-9:
+            best, best_score = s, score
+    out = params.copy()
+    out.translation = cam + best * (root - cam)
+    return out
 
 
 def _screened_penetration_points(model, params, sdf, candidates, config, extra=()):
@@ -263,12 +324,12 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
         ctx["depth_body"] = model.vertex_points(bids)
         ctx["depth_normals"] = T.rest_vertex_normals(model, bids)
 
-    starts = [("warm", init, None)] if init is not None else initial_params(model, data, config)
+    starts = [("warm", init, None, True)] if init is not None else initial_params(model, data, config)
     stages = list(config.stages)
     # Orientation trial: run the first two stages from every candidate, keep the cheapest.
     best = None
-    for label, params, depth in starts:
-        ctx["depth"] = depth
+    for label, params, depth, upright in starts:
+        ctx["depth"], ctx["upright"] = depth, upright
         reports = []
         p = params
         for stage in stages[:2] if len(starts) > 1 else []:
@@ -276,10 +337,17 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
             reports.append((stage.name, rep))
         total = sum(sum(r.cost_terms.values()) for _, r in reports[-1:])
         if best is None or total < best[0]:
-            best = (total, label, p, reports, depth)
-    _, label, params, reports, depth = best
-    ctx["depth"] = depth
+            best = (total, label, p, reports, depth, upright)
+    _, label, params, reports, depth, upright = best
+    ctx["depth"], ctx["upright"] = depth, upright
     for stage in stages[len(reports):]:
+        if stage.scene and config.uses_scene and data.scene is not None and config.penetration != "off":
+            params = scene_depth_search(model, params, data, config, ctx)
+            if _max_penetration(model, params, data.scene.sdf, ctx["pen_candidates"]) > config.penetration_tolerance:
+                restore = Stage("scene entry", free_body=False, free_shape=False, scene=True, pose_prior=0.0,
+                                contact_weight=0.0, max_iterations=100, gn_iterations=30)
+                params, rep = _run_stage(model, params, restore, data, config, ctx)
+                reports.append((restore.name, rep))
         params, rep = _run_stage(model, params, stage, data, config, ctx)
         reports.append((stage.name, rep))
     fit = FrameFit(params=params, stages=reports, orientation=label)
