@@ -42,7 +42,7 @@ ROWS = {
     "prox SNOPT": ("prox", "constraint", True, "snopt"),
     "prox IPOPT": ("prox", "constraint", True, "ipopt"),
 }
-SOLVER_ROWS = ("prox SNOPT", "prox IPOPT")
+SOLVER_ROWS = ("prox SNOPT", "prox IPOPT", "penalty baseline (L-BFGS)")
 
 
 def dataset(seed: int, frames: int) -> Path:
@@ -84,7 +84,8 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=2026)
     p.add_argument("--frames", type=int, default=20, help="frames per scene (4 scenes)")
     p.add_argument("--rows", default="all", help="'all' or row names separated by |")
-    p.add_argument("--solver-frames", type=int, default=5, help="frames per scene for the SNOPT/IPOPT rows")
+    p.add_argument("--solver-frames", type=int, default=5,
+                   help="frames per scene for the slow rows (SNOPT, IPOPT, L-BFGS penalty baseline)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
@@ -112,7 +113,7 @@ def main(argv=None) -> int:
             f"{np.median(t):.2f}", f"{np.percentile(t, 90):.2f}", stats[name]["solver_failures"] + stats[name]["failures"],
         ])  # fmt: skip
     print(f"\nPer-frame fit ablation on synthetic seed {args.seed}, 4 scenes x {args.frames} frames "
-          f"(SNOPT/IPOPT rows: first {args.solver_frames} frames per scene); machine: {machine()}; "
+          f"(SNOPT, IPOPT and penalty rows: first {args.solver_frames} frames per scene); machine: {machine()}; "
           f"{args.workers} worker processes; wall {time.perf_counter() - t0:.0f} s")
     print(table(["configuration", "frames", "PJE", "V2V", "p.PJE", "p.V2V", "pen. max mm", "frames >1 cm",
                  "contact", "median s", "p90 s", "failures"], table_rows))
