@@ -1,20 +1,25 @@
 """Gauss-Newton SQP: Levenberg-Marquardt steps whose subproblems are Drake QPs (imports pydrake).
 
 The fit's costs are sums of squares (``losses.py``), so the Gauss-Newton model
-``f(x + dx) ~ |r + J dx|^2`` is a far better Hessian than SNOPT's or IPOPT's quasi-Newton
-one (measured: SNOPT hits 1000 major iterations on a keypoint fit that Gauss-Newton solves in
-about 30 evaluations).  Each iteration solves the convex QP
+``f(x + dx) ~ sum_b |r_b + J_b dx_b|^2`` is a far better Hessian than SNOPT's or IPOPT's
+quasi-Newton one (measured: SNOPT hits its major-iteration limit on keypoint fits that
+Gauss-Newton solves in tens of evaluations).  Each iteration solves the convex QP
 
-    min_dx  |r + J dx|^2 + lambda |D dx|^2
-    s.t.    lb - x <= dx <= ub - x                  (joint limits, shape bounds)
-            lo - g(x) <= G(x) dx <= hi - g(x)       (linearised non-penetration rows, hard)
-            A (x + dx) in [a_lo, a_hi]              (linear constraints)
+    min_dx  sum_b |r_b + J_b dx_b|^2 + lambda sum_g |D_g dx_g|^2
+    s.t.    lb - x <= dx <= ub - x                      (joint limits, shape bounds)
+            lo - g_c(x) <= G_c(x) dx_c <= hi - g_c(x)    (linearised constraint rows, hard)
 
-as a ``MathematicalProgram`` (Clarabel), with Marquardt scaling
-``D = sqrt(diag(J^T J))``.  A step is accepted when an l1 merit
-``f + mu * violation`` decreases; ``lambda`` then shrinks, otherwise it grows and the QP is
-re-solved.  Stops when the relative cost decrease and the step are small and the
-constraints hold, or at ``max_iterations``.
+as a ``MathematicalProgram`` solved by Clarabel: one quadratic cost per term block over that
+block's variables and one linear constraint per constraint block, so a whole sequence keeps
+its block sparsity.  ``D_g`` is Marquardt's scaling (``sqrt(diag(J^T J))`` within each damping
+group, e.g. one group per frame).  Constraint rows are elastic (a slack at an l1 price, as
+SNOPT's elastic mode), so the QP stays feasible from a body started inside furniture.  A step
+is accepted when the l1 merit ``f + mu * violation`` decreases; lambda then shrinks, otherwise
+it grows and the QP is re-solved.  Stops when the relative cost decrease (or the step) is
+small and the constraints hold, or at ``max_iterations``.
+
+Clarabel over OSQP: on a body started inside furniture OSQP hit its iteration limit on a third
+of the step QPs, Clarabel on none (~30 ms per QP with ~700 rows).
 """
 
 from __future__ import annotations
@@ -22,102 +27,71 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from pydrake.solvers import ClarabelSolver, MathematicalProgram, SolverOptions
+from pydrake.solvers import ClarabelSolver, MathematicalProgram
 
-from prox_drake.fit.program import SolveReport, _XView
-from prox_drake.fit.state import FitState
-
-
-def _stack_residuals(state: FitState, costs, x: np.ndarray, with_jacobian: bool = True):
-    layout = state.layout
-    n = layout.size
-    state.at(x)
-    state.want_jacobian = with_jacobian
-    view = _XView(n)
-    view.x[:] = x
-    rs, Js, per_term = [], [], {}
-    for term in costs:
-        vars_ = term.variables(layout)
-        target = state if len(vars_) == n else view
-        s, J = term.residuals(target)
-        w = np.sqrt(term.weight)
-        rs.append(w * s)
-        per_term[term.name] = per_term.get(term.name, 0.0) + term.weight * float(s @ s)
-        if with_jacobian:
-            full = np.zeros((len(s), n))
-            full[:, vars_] = w * J
-            Js.append(full)
-    state.want_jacobian = True
-    r = np.concatenate(rs) if rs else np.zeros(0)
-    J = np.concatenate(Js) if with_jacobian and Js else np.zeros((len(r), n))
-    return r, J, per_term
+from prox_drake.fit.blocks import frame_blocks
+from prox_drake.fit.program import SolveReport
 
 
-def _constraints(state: FitState, constraints, x: np.ndarray, with_jacobian: bool = True):
-    state.at(x)
-    state.want_jacobian = with_jacobian
-    gs, Gs, los, his = [], [], [], []
-    for term in constraints:
-        g, G = term.values(state)
-        lo, hi = term.bounds()
-        full = np.zeros((len(g), state.layout.size))
-        full[:, term.variables(state.layout)] = G
-        gs.append(g), Gs.append(full), los.append(lo), his.append(hi)
-    state.want_jacobian = True
-    if not gs:
-        z = np.zeros(0)
-        return z, np.zeros((0, state.layout.size)), z, z
-    return np.concatenate(gs), np.concatenate(Gs), np.concatenate(los), np.concatenate(his)
+def _eval_costs(blocks, x, with_jacobian=True):
+    out, f, per_term = [], 0.0, {}
+    for b in blocks:
+        r, J = b.residuals(x, with_jacobian)
+        out.append((b, r, J))
+        c = float(r @ r)
+        f += c
+        per_term[b.name] = per_term.get(b.name, 0.0) + c
+    return out, f, per_term
 
 
-def _violation(g, lo, hi) -> float:
-    if len(g) == 0:
-        return 0.0
-    return float(np.sum(np.maximum(lo - g, 0.0) + np.maximum(g - hi, 0.0)))
+def _eval_constraints(blocks, x, with_jacobian=True):
+    out, viol, worst, names = [], 0.0, 0.0, {}
+    for b in blocks:
+        g, G = b.values(x, with_jacobian)
+        lo, hi = b.bounds()
+        v = np.maximum(lo - g, 0.0) + np.maximum(g - hi, 0.0)
+        out.append((b, g, G, lo, hi))
+        viol += float(v.sum())
+        vmax = float(v.max(initial=0.0))
+        worst = max(worst, vmax)
+        names[b.name] = max(names.get(b.name, 0.0), vmax)
+    return out, viol, worst, names
 
 
-def solve_gauss_newton(state: FitState, costs, constraints, lb, ub, linear, x0, max_iterations: int = 30,
-                       ftol: float = 1e-4, xtol: float = 1e-6, feasibility: float = 1e-4,
-                       merit_weight: float = 1e5) -> SolveReport:
-    """Minimise the stacked least-squares costs subject to the constraints (see module doc)."""
+def solve_blocks(cost_blocks, con_blocks, lb, ub, x0, damping_groups=None, max_iterations: int = 30,
+                 ftol: float = 1e-4, xtol: float = 1e-6, feasibility: float = 1e-4, merit_weight: float = 1e5,
+                 elastic_weight: float = 1e5, callback=None) -> SolveReport:
+    """Gauss-Newton SQP over blocks (see module docstring).
+
+    Args:
+        cost_blocks: objects with ``residuals(x, with_jacobian) -> (r, J)``, ``vars``, ``name``.
+        con_blocks: objects with ``values(x, with_jacobian) -> (g, G)``, ``bounds()``, ``vars``.
+        lb, ub: bounds on x.  x0: start.
+        damping_groups: list of index arrays sharing one Marquardt scaling (default: all of x).
+        callback: called with (iteration, x, f, violation) after each accepted step.
+    """
     t0 = time.perf_counter()
-    layout = state.layout
-    n = layout.size
+    n = len(x0)
+    groups = damping_groups or [np.arange(n)]
     x = np.clip(np.asarray(x0, float), lb, ub)
-    lin = []
-    for term in linear or []:
-        A, lo, hi = term.linear()
-        full = np.zeros((A.shape[0], n))
-        full[:, term.variables(layout)] = A
-        lin.append((full, lo, hi))
-    r, J, per_term = _stack_residuals(state, costs, x)
-    g, G, glo, ghi = _constraints(state, constraints, x)
-    f = float(r @ r)
-    viol = _violation(g, glo, ghi)
+    costs, f, per_term = _eval_costs(cost_blocks, x)
+    cons, viol, worst, _ = _eval_constraints(con_blocks, x)
     lam = 1e-3
-    # Clarabel (interior point) over OSQP: measured on a body started inside furniture,
-    # OSQP hit its iteration limit on a third of the step QPs, Clarabel on none (~30 ms each).
     solver = ClarabelSolver()
-    opts = SolverOptions()
-    iterations = 0
-    status = "max iterations"
+    status, iterations, x_new = "max iterations", 0, x
     for iterations in range(1, max_iterations + 1):
-        JtJ = J.T @ J
-        grad = 2.0 * J.T @ r
-        d2 = np.diag(JtJ).copy()
-        d2 = np.maximum(d2, 1e-6 * max(d2.max(initial=1.0), 1.0))
+        diag = np.zeros(n)
+        for b, r, J in costs:
+            np.add.at(diag, b.vars, np.sum(J * J, axis=0))
         accepted = False
         for _ in range(8):  # damping retries
-            H = 2.0 * (JtJ + lam * np.diag(d2))
-            dx = _qp_step(solver, opts, H, grad, lb - x, ub - x, G, glo - g, ghi - g, lin, x)
+            dx = _qp_step(solver, costs, cons, diag, groups, lam, lb - x, ub - x, n, elastic_weight)
             if dx is None:
                 lam *= 10.0
                 continue
             x_new = np.clip(x + dx, lb, ub)
-            r_new, _, _ = _stack_residuals(state, costs, x_new, with_jacobian=False)
-            g_new = _constraints(state, constraints, x_new, with_jacobian=False)[0] if constraints else np.zeros(0)
-            f_new = float(r_new @ r_new)
-            viol_new = _violation(g_new, glo, ghi)
+            _, f_new, _ = _eval_costs(cost_blocks, x_new, with_jacobian=False)
+            _, viol_new, _, _ = _eval_constraints(con_blocks, x_new, with_jacobian=False)
             if f_new + merit_weight * viol_new < f + merit_weight * viol:
                 accepted = True
                 break
@@ -129,51 +103,56 @@ def solve_gauss_newton(state: FitState, costs, constraints, lb, ub, linear, x0, 
         df = f - f_new
         x = x_new
         lam = max(lam * 0.3, 1e-7)
-        r, J, per_term = _stack_residuals(state, costs, x)
-        g, G, glo, ghi = _constraints(state, constraints, x)
-        f = float(r @ r)
-        viol = _violation(g, glo, ghi)
-        small_viol = len(g) == 0 or float(np.max(np.maximum(glo - g, 0.0), initial=0.0)) <= feasibility
+        costs, f, per_term = _eval_costs(cost_blocks, x)
+        cons, viol, worst, _ = _eval_constraints(con_blocks, x)
+        if callback is not None:
+            callback(iterations, x, f, viol)
         # A restoration step may raise f (the merit fell through the violation): not converged.
-        if small_viol and (0.0 <= df <= ftol * max(f, 1e-12) or step <= xtol * (1.0 + np.linalg.norm(x))):
+        if worst <= feasibility and (0.0 <= df <= ftol * max(f, 1e-12) or step <= xtol * (1.0 + np.linalg.norm(x))):
             status = "converged"
             break
-    max_viol = 0.0
-    violated = []
-    if len(g):
-        max_viol = float(max(np.max(glo - g, initial=0.0), np.max(g - ghi, initial=0.0)))
-        for term in constraints:
-            gi, _ = term.values(state.at(x))
-            lo, hi = term.bounds()
-            if max(np.max(lo - gi, initial=0.0), np.max(gi - hi, initial=0.0)) > feasibility:
-                violated.append(term.name)
-    return SolveReport(x=x, success=status == "converged" and max_viol <= feasibility, status=status,
-                       solver="gn", iterations=iterations, time=time.perf_counter() - t0,
-                       cost_terms=per_term, max_violation=max_viol, violated=violated)
+    _, _, worst, names = _eval_constraints(con_blocks, x, with_jacobian=False)
+    violated = sorted(name for name, v in names.items() if v > feasibility)
+    return SolveReport(x=x, success=status == "converged" and worst <= feasibility, status=status, solver="gn",
+                       iterations=iterations, time=time.perf_counter() - t0, cost_terms=per_term,
+                       max_violation=worst, violated=violated)
 
 
-def _qp_step(solver, opts, H, grad, dlo, dhi, G, clo, chi, lin, x, elastic_weight=1e5):
+def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight):
     """Solve the step QP as a Drake MathematicalProgram; None if the QP failed."""
-    n = len(grad)
     prog = MathematicalProgram()
     dx = prog.NewContinuousVariables(n, "dx")
-    prog.AddQuadraticCost(H, grad, dx, is_convex=True)
-    dlo = np.where(np.isfinite(dlo), dlo, -1e20)
-    dhi = np.where(np.isfinite(dhi), dhi, 1e20)
-    prog.AddBoundingBoxConstraint(dlo, dhi, dx)
-    if len(G):
-        # Elastic rows (as SNOPT's elastic mode): G dx + s >= lo - g with s >= 0 at an l1 price,
-        # so the QP stays feasible when the linearisation cannot satisfy every row at once
-        # (a body started deep inside furniture); the merit test then drives s to zero.
-        m = len(G)
-        slack = prog.NewContinuousVariables(m, "s")
-        prog.AddBoundingBoxConstraint(0.0, 1e20, slack)
-        prog.AddLinearCost(np.full(m, elastic_weight), slack)
-        prog.AddLinearConstraint(np.hstack([G, np.eye(m)]), clo, np.full(m, 1e20), np.concatenate([dx, slack]))
-    for A, lo, hi in lin:
-        ax = A @ x
-        prog.AddLinearConstraint(A, lo - ax, hi - ax, dx)
-    result = solver.Solve(prog, None, opts)
+    for b, r, J in costs:
+        if len(r):
+            prog.AddQuadraticCost(2.0 * J.T @ J, 2.0 * J.T @ r, dx[b.vars], is_convex=True)
+    floor = 1e-6 * max(diag.max(initial=1.0), 1.0)
+    for g in groups:  # Marquardt damping, one diagonal block per group
+        d = np.maximum(diag[g], floor)
+        prog.AddQuadraticCost(np.diag(2.0 * lam * d), np.zeros(len(g)), dx[g], is_convex=True)
+    prog.AddBoundingBoxConstraint(np.where(np.isfinite(dlo), dlo, -1e20), np.where(np.isfinite(dhi), dhi, 1e20), dx)
+    for b, g, G, lo, hi in cons:
+        if len(g) == 0:
+            continue
+        m = len(g)
+        clo = np.where(np.isfinite(lo), lo - g, -1e20)
+        chi = np.where(np.isfinite(hi), hi - g, 1e20)
+        # Elastic rows: lo - g <= G dx + s_lo - s_hi <= hi - g with s >= 0 at an l1 price, so the
+        # QP stays feasible when the linearisation cannot satisfy every row; the merit drives s to 0.
+        s = prog.NewContinuousVariables(2 * m, "s")
+        prog.AddBoundingBoxConstraint(0.0, 1e20, s)
+        prog.AddLinearCost(np.full(2 * m, elastic_weight), s)
+        A = np.hstack([G, np.eye(m), -np.eye(m)])
+        prog.AddLinearConstraint(A, clo, chi, np.concatenate([dx[b.vars], s]))
+    result = solver.Solve(prog)
     if not result.is_success():
         return None
     return result.GetSolution(dx)
+
+
+def solve_gauss_newton(state, costs, constraints, lb, ub, linear, x0, max_iterations: int = 30,
+                       ftol: float = 1e-4, xtol: float = 1e-6, feasibility: float = 1e-4,
+                       merit_weight: float = 1e5) -> SolveReport:
+    """One frame: its terms as blocks over the frame's own layout vector."""
+    cost_blocks, con_blocks = frame_blocks(state, costs, constraints, linear)
+    return solve_blocks(cost_blocks, con_blocks, lb, ub, x0, max_iterations=max_iterations, ftol=ftol, xtol=xtol,
+                        feasibility=feasibility, merit_weight=merit_weight)
