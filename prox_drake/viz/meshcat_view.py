@@ -1,0 +1,227 @@
+"""The 3D review in Meshcat (the only viz module that imports pydrake).
+
+Scene tree (all in W, metres; Meshcat is z-up like the PROX scans)::
+
+    /review/scene              the scan (decimated), sand
+    /review/camera             the colour camera's frustum (lines, ``frustum_depth`` m deep)
+    /review/fit/<i>            fitted body of frame i (decimated), per-vertex colours
+    /review/gt/<i>             ground truth (``--gt``), teal
+    /review/compare/<i>        a second method (``--compare``), orange, per-vertex colours
+    /review/keypoints/<i>      rays camera centre -> detected 2D keypoint (yellow), extended
+                               to the fitted keypoint's distance, and the offset from the ray's
+                               end to the fitted 3D keypoint (magenta)
+
+Meshcat animations carry transforms and properties, not vertex positions, so a deforming
+body is one object per frame whose ``visible`` property is keyframed (true at frame i, false
+before and after); the timeline in the Animation panel scrubs and plays the sequence.  The
+bodies are decimated by one fixed vertex clustering of the first frame (``decimate.py``),
+which keeps a 300-frame static HTML small.
+
+Per-vertex colours (``SetTriangleColorMesh``): red where the body penetrates the scene
+(sdf < -1 cm), green where a contact vertex touches it (|sdf| < 2 cm); a decimated vertex
+takes the worst state of the vertices it merges (penetration over contact over free).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from pydrake.geometry import Meshcat, MeshcatAnimation, MeshcatParams, Rgba
+
+from prox_drake.viz.decimate import ClusterDecimation, decimate_static
+from prox_drake.viz.review import COLORS, CONTACT, FREE, PENETRATING, Review, state_colors
+
+ROOT = "/review"
+
+
+@dataclass
+class ViewStats:
+    """What was published: counts for reports and tests."""
+
+    n_frames: int
+    body_vertices: int
+    body_faces: int
+    scene_vertices: int
+    scene_faces: int
+    penetrating_frames: int
+    contact_frames: int
+
+
+def start_meshcat(port: int | None = None, host: str = "localhost") -> Meshcat:
+    """A Meshcat server on ``host``; ``port=None`` lets Drake pick a free one (7000 upwards)."""
+    params = MeshcatParams(host=host)
+    if port is not None:
+        params.port = int(port)
+    return Meshcat(params)
+
+
+def _rgba(rgb, alpha: float = 1.0) -> Rgba:
+    return Rgba(float(rgb[0]), float(rgb[1]), float(rgb[2]), float(alpha))
+
+
+def _cols(a: np.ndarray) -> np.ndarray:
+    """(N, k) -> (k, N) Fortran-ordered float64, as Drake's Meshcat bindings take matrices."""
+    return np.asfortranarray(np.asarray(a, dtype=float).T)
+
+
+def _faces(f: np.ndarray) -> np.ndarray:
+    return np.asfortranarray(np.asarray(f, dtype=np.int32).T)
+
+
+def _decimated_states(review: Review, dec: ClusterDecimation, vertices: np.ndarray,
+                      contact_mask: np.ndarray) -> np.ndarray:
+    """States of the decimated vertices: the worst of the merged original vertices."""
+    states = review.vertex_states(vertices, contact_mask)
+    out = np.full(dec.n_clusters, FREE, dtype=np.int8)
+    out[dec.reduce_any(states == CONTACT)] = CONTACT
+    out[dec.reduce_any(states == PENETRATING)] = PENETRATING
+    return out
+
+
+def frustum_segments(camera, depth: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """Frustum of ``camera`` as line segments (start (N, 3), end (N, 3)) in W, ``depth`` metres deep."""
+    w, h = camera.width, camera.height
+    corners_uv = np.array([[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]])
+    d_C = np.stack([(corners_uv[:, 0] - camera.cx) / camera.fx, (corners_uv[:, 1] - camera.cy) / camera.fy,
+                    np.ones(4)], axis=1) * depth
+    corners = camera.to_world(d_C)
+    c = np.tile(camera.p_WC, (4, 1))
+    start = np.concatenate([c, corners])
+    end = np.concatenate([corners, np.roll(corners, -1, axis=0)])
+    return start, end
+
+
+def keypoint_rays(camera, keypoints2d: np.ndarray, keypoints3d: np.ndarray, min_conf: float = 0.1,
+                  default_length: float = 5.0):
+    """Rays through the detected keypoints and the offsets to the fitted ones.
+
+    Args:
+        keypoints2d: (25, 3) detected (x px, y px, confidence).
+        keypoints3d: (25, 3) fitted keypoints, W, metres.
+
+    Returns:
+        (ray_start (N, 3), ray_end (N, 3), offset_start (N, 3), offset_end (N, 3)) in W for the N
+        keypoints with confidence >= ``min_conf``; a ray ends at the fitted keypoint's distance
+        from the camera centre (``default_length`` if that is not finite), so the offset segment
+        shows the 3D error behind the reprojection error.
+    """
+    ok = keypoints2d[:, 2] >= min_conf
+    c = camera.p_WC
+    dirs = camera.pixel_rays(keypoints2d[ok, :2])
+    dist = np.linalg.norm(keypoints3d[ok] - c, axis=1)
+    dist = np.where(np.isfinite(dist) & (dist > 0), dist, default_length)
+    ends = c + dirs * dist[:, None]
+    return np.tile(c, (len(ends), 1)), ends, ends, keypoints3d[ok]
+
+
+def publish_review(meshcat: Meshcat, review: Review, body_faces: int = 2500, scene_faces: int = 30000,
+                   rays: bool = True, fps: float = 30.0, frustum_depth: float = 0.5,
+                   set_camera: bool = True) -> ViewStats:
+    """Draw a :class:`Review` into ``meshcat`` (replacing ``/review``) and set its animation.
+
+    Args:
+        body_faces: target face count of the decimated body (0: full mesh).
+        scene_faces: target face count of the decimated scan (0: full mesh).
+        rays: draw the keypoint rays.
+        fps: playback rate of the timeline (frames of the review per second).
+        set_camera: place the viewer's camera behind the recording camera, looking at the body.
+    """
+    meshcat.Delete(ROOT)
+    # The scans have their own floor; Meshcat's grid would z-fight with it.
+    meshcat.SetProperty("/Grid", "visible", False)
+    meshcat.SetProperty("/Axes", "visible", False)
+    n = len(review.frames)
+
+    # --- scene
+    n_scene_v = n_scene_f = 0
+    if review.scene_mesh_path is not None and review.scene_mesh_path.is_file():
+        scan = trimesh.load(review.scene_mesh_path, process=False, force="mesh")
+        sv, sf = np.asarray(scan.vertices), np.asarray(scan.faces)
+        if scene_faces and len(sf) > scene_faces:
+            sv, sf, _ = decimate_static(sv, sf, scene_faces)
+        meshcat.SetTriangleMesh(f"{ROOT}/scene", _cols(sv), _faces(sf), _rgba(COLORS["scene"]))
+        n_scene_v, n_scene_f = len(sv), len(sf)
+
+    # --- camera
+    cam = review.camera
+    if cam is not None:
+        s, e = frustum_segments(cam, frustum_depth)
+        meshcat.SetLineSegments(f"{ROOT}/camera", _cols(s), _cols(e), 2.0, _rgba(COLORS["frustum"]))
+
+    # --- bodies: one fixed decimation per topology, from the first frame
+    first = review.frames[0]
+    dec = (ClusterDecimation.from_mesh(first.vertices, review.faces, body_faces) if body_faces
+           else ClusterDecimation.from_mesh(first.vertices, review.faces, len(review.faces)))
+    dec_cmp = None
+    if first.compare_vertices is not None:
+        cf = review.compare_faces if review.compare_faces is not None else review.faces
+        dec_cmp = dec if len(first.compare_vertices) == len(first.vertices) else \
+            ClusterDecimation.from_mesh(first.compare_vertices, cf, body_faces or len(cf))
+    cmp_contact = (review.contact_mask if first.compare_vertices is not None
+                   and len(first.compare_vertices) == len(review.contact_mask)
+                   else np.zeros(0 if first.compare_vertices is None else len(first.compare_vertices), bool))
+
+    groups: list[str] = []
+    pen_frames = contact_frames = 0
+    for i, fr in enumerate(review.frames):
+        key = f"{i:05d}"
+        states = _decimated_states(review, dec, fr.vertices, review.contact_mask)
+        pen_frames += bool(np.any(states == PENETRATING))
+        contact_frames += bool(np.any(states == CONTACT))
+        meshcat.SetTriangleColorMesh(f"{ROOT}/fit/{key}", _cols(dec.apply(fr.vertices)), _faces(dec.faces),
+                                     _cols(state_colors(states, COLORS["fit"])))
+        groups.append(f"{ROOT}/fit/{key}")
+        if fr.gt_vertices is not None:
+            meshcat.SetTriangleMesh(f"{ROOT}/gt/{key}", _cols(dec.apply(fr.gt_vertices)), _faces(dec.faces),
+                                    _rgba(COLORS["gt"], 0.6))
+            groups.append(f"{ROOT}/gt/{key}")
+        if fr.compare_vertices is not None:
+            cs = _decimated_states(review, dec_cmp, fr.compare_vertices, cmp_contact)
+            meshcat.SetTriangleColorMesh(f"{ROOT}/compare/{key}", _cols(dec_cmp.apply(fr.compare_vertices)),
+                                         _faces(dec_cmp.faces), _cols(state_colors(cs, COLORS["compare"])))
+            groups.append(f"{ROOT}/compare/{key}")
+        if rays and cam is not None and fr.keypoints2d is not None:
+            rs, re, os_, oe = keypoint_rays(cam, fr.keypoints2d, fr.keypoints3d)
+            if len(rs):
+                meshcat.SetLineSegments(f"{ROOT}/keypoints/{key}/detected", _cols(rs), _cols(re), 1.0,
+                                        _rgba(COLORS["ray_detected"]))
+                meshcat.SetLineSegments(f"{ROOT}/keypoints/{key}/offset", _cols(os_), _cols(oe), 3.0,
+                                        _rgba(COLORS["ray_fitted"]))
+                groups.append(f"{ROOT}/keypoints/{key}")
+
+    # --- timeline: frame i's objects visible exactly during frame i
+    for path in groups:
+        meshcat.SetProperty(path, "visible", path.endswith("/00000"))
+    if n > 1:
+        anim = MeshcatAnimation(frames_per_second=fps)
+        anim.set_autoplay(False)
+        for path in groups:
+            i = int(path.rsplit("/", 1)[1])
+            if i > 0:
+                anim.SetProperty(0, path, "visible", False)
+            anim.SetProperty(i, path, "visible", True)
+            if i + 1 < n:
+                anim.SetProperty(i + 1, path, "visible", False)
+        meshcat.SetAnimation(anim)
+
+    if set_camera and cam is not None:
+        target = np.asarray(first.vertices).mean(axis=0)
+        back = cam.R_WC[:, 2]
+        eye = cam.p_WC - 0.8 * back + np.array([0.0, 0.0, 0.4])
+        meshcat.SetCameraPose(eye, target)
+    return ViewStats(n_frames=n, body_vertices=dec.n_clusters, body_faces=len(dec.faces),
+                     scene_vertices=n_scene_v, scene_faces=n_scene_f, penetrating_frames=pen_frames,
+                     contact_frames=contact_frames)
+
+
+def static_html(review: Review, **kwargs) -> tuple[str, ViewStats]:
+    """A self-contained HTML page of the review (Drake's ``StaticHtml``; no server needed).
+
+    Keyword arguments go to :func:`publish_review`.  Returns (html, stats).
+    """
+    meshcat = start_meshcat()
+    stats = publish_review(meshcat, review, **kwargs)
+    return meshcat.StaticHtml(), stats
