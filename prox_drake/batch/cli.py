@@ -1,0 +1,83 @@
+"""Command line of ``programs/fit_batch.py`` (argument parsing and the one-screen report)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from prox_drake.errors import InputError
+
+DESCRIPTION = """Fit a whole PROX-layout dataset in parallel: on a local process pool or a Ray cluster.
+
+Examples:
+    python programs/fit_batch.py --dataset DIR --out OUT --mode prox --workers 2
+    python programs/fit_batch.py --dataset PROX --out /shared/out --executor ray --address auto
+    python programs/fit_batch.py --dataset DIR --out OUT --recording SynOffice_00001_01 --frames 0:100
+
+The work is split into tasks of --chunk-size consecutive frames of one recording.  Results go to
+OUT/<recording>/results/<frame>/000.npz (+ meshes/), as programs/fit.py writes them; progress is
+in OUT/batch_manifest.json, rewritten after every task.  Rerunning the same command redoes only
+unfinished work: frames with results are skipped, stale temporary files removed.  A failing task
+is retried --retries times, then reported.  Exit status: 0 all done, 1 some tasks failed, 2 bad
+arguments or input.
+"""
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=DESCRIPTION.splitlines()[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=DESCRIPTION)
+    p.add_argument("--dataset", type=Path, required=True, help="PROX-layout dataset folder")
+    p.add_argument("--out", type=Path, required=True, help="results folder (shared by all workers)")
+    p.add_argument("--recording", nargs="+", default=["all"], help="recording name(s), or 'all'")
+    p.add_argument("--frames", default=None, help="'a:b[:step]' (0-based) or 'name1,name2' per recording")
+    p.add_argument("--mode", choices=["rgb", "prox", "smplifyd", "proxd"], default="prox")
+    p.add_argument("--solver", choices=["snopt", "ipopt", "gn", "lbfgs"], default="snopt")
+    p.add_argument("--penetration", choices=["constraint", "penalty"], default="constraint")
+    p.add_argument("--body", choices=["anny", "smplx"], default="anny")
+    p.add_argument("--model-path", type=Path, default=None, help="SMPL-X model file (--body smplx)")
+    p.add_argument("--chunk-size", type=int, default=20, help="frames per task (default 20)")
+    p.add_argument("--executor", choices=["local", "ray"], default="local")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local: processes (default: CPU count); ray without --address: CPUs of the local instance")
+    p.add_argument("--address", default=None,
+                   help="Ray cluster address ('auto' = the cluster this machine belongs to); default: start a local instance")
+    p.add_argument("--retries", type=int, default=2, help="retries of a failed task (default 2)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    from prox_drake.batch.driver import plan_tasks, run_batch
+    from prox_drake.batch.executors import make_executor
+    from prox_drake.batch.tasks import BatchSpec
+    from prox_drake.fit.config import FitConfig, SolverConfig
+    from prox_drake.io import ProxDataset
+
+    try:
+        if args.chunk_size < 1 or args.retries < 0 or (args.workers is not None and args.workers < 1):
+            raise ValueError("--chunk-size and --workers must be >= 1, --retries >= 0")
+        if args.executor == "local" and args.address:
+            raise ValueError("--address needs --executor ray")
+        if args.body == "smplx" and args.model_path is None:
+            raise ValueError("--body smplx needs --model-path to the SMPL-X file")
+        dataset = ProxDataset(args.dataset)
+        recordings = dataset.recordings() if args.recording == ["all"] else args.recording
+        tasks = plan_tasks(dataset, recordings, args.frames, args.chunk_size)
+        config = FitConfig(mode=args.mode, solver=SolverConfig(name=args.solver), penetration=args.penetration)
+        spec = BatchSpec(dataset=str(args.dataset.resolve()), out=str(args.out.resolve()), config=config,
+                         body=args.body, model_path=str(args.model_path.resolve()) if args.model_path else None)
+    except (InputError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    executor = make_executor(args.executor, workers=args.workers, address=args.address)
+    try:
+        summary = run_batch(spec, tasks, executor, retries=args.retries, progress=not args.quiet,
+                            header={"argv": list(sys.argv if argv is None else argv), "chunk_size": args.chunk_size})
+    finally:
+        executor.close()
+    for line in summary.lines():
+        print(line)
+    print(f"manifest: {args.out / 'batch_manifest.json'}")
+    return 1 if summary.failed else 0

@@ -1,0 +1,223 @@
+"""Executors: run task functions on a local process pool or on a Ray cluster, with retries.
+
+Both expose the same small interface, so the driver does not care where tasks run:
+
+* ``share(payload)`` -- make a large read-only object (a scene's SDF arrays) available to the
+  workers once, and return what to pass to the task function instead;
+* ``run(fn, jobs, retries)`` -- call ``fn(*args)`` for every ``(key, args)`` job and yield an
+  :class:`Outcome` per job as soon as it finishes (completion order), after at most ``retries``
+  retries of a failed attempt (an exception or a dead worker);
+* ``close()``.
+
+We do not schedule ourselves: the local executor is ``concurrent.futures.ProcessPoolExecutor``
+and the Ray executor uses Ray's own task retries (``max_retries`` for dead workers,
+``retry_exceptions`` for exceptions).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import traceback
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Iterator
+
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@dataclass
+class Outcome:
+    """How one job ended.
+
+    Attributes:
+        key: the job's key (the task).
+        result: the task function's return value, or None if it failed.
+        error: one-line reason of the last failure, or None on success.
+        traceback: the last failure's traceback text (may be empty).
+        attempts: attempts made (None when the engine does not tell, i.e. Ray).
+    """
+
+    key: Any
+    result: Any = None
+    error: str | None = None
+    traceback: str = ""
+    attempts: int | None = 1
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None
+
+
+def _describe(exc: BaseException) -> tuple[str, str]:
+    text = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+    cause = exc.__cause__  # ProcessPoolExecutor chains the worker's traceback as the cause
+    if cause is not None and "RemoteTraceback" in type(cause).__name__:
+        text = str(cause) + "\n" + text
+    message = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    return f"{type(exc).__name__}: {message}" if message else type(exc).__name__, text[-4000:]
+
+
+class LocalExecutor:
+    """A process pool on this machine (``spawn`` processes, so workers start clean).
+
+    At most ``workers`` jobs are in flight: when a worker process dies the pool breaks and every
+    in-flight future fails, so keeping the queue no longer than the pool means only jobs that were
+    actually running are charged an attempt; the pool is then rebuilt and they are resubmitted.
+
+    Args:
+        workers: processes (default: CPU count).
+        threads: BLAS/OpenMP threads per worker (default: CPU count / workers, at least 1), so
+            parallel workers do not oversubscribe the cores.
+    """
+
+    name = "local"
+
+    def __init__(self, workers: int | None = None, threads: int | None = None):
+        self.workers = max(1, int(workers or os.cpu_count() or 1))
+        self.threads = threads or max(1, (os.cpu_count() or 1) // self.workers)
+        self._context = multiprocessing.get_context("spawn")
+
+    def share(self, payload):
+        """Local workers read scenes from the shared on-disk SDF cache: nothing to ship."""
+        return None
+
+    def _pool(self) -> ProcessPoolExecutor:
+        # spawn copies os.environ when each process starts; set thread limits for the children
+        # only and restore ours right after.
+        saved = {k: os.environ.get(k) for k in THREAD_VARS}
+        for k in THREAD_VARS:
+            os.environ.setdefault(k, str(self.threads))
+        try:
+            pool = ProcessPoolExecutor(self.workers, mp_context=self._context)
+            # Start the processes now, while the environment holds the limits.
+            for f in [pool.submit(os.getpid) for _ in range(self.workers)]:
+                f.result()
+        finally:
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        return pool
+
+    def run(self, fn: Callable, jobs: Iterable[tuple[Any, tuple]], retries: int = 2) -> Iterator[Outcome]:
+        queue = list(jobs)[::-1]  # pop() from the end keeps submission order
+        attempts: dict[int, int] = {}
+        pool = self._pool()
+        running: dict = {}
+        try:
+            while queue or running:
+                while queue and len(running) < self.workers:
+                    key, args = queue.pop()
+                    running[pool.submit(fn, *args)] = (key, args)
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                broken = False
+                for fut in done:
+                    key, args = running.pop(fut)
+                    n = attempts[id(key)] = attempts.get(id(key), 0) + 1
+                    try:
+                        result = fut.result()
+                    except BrokenProcessPool as exc:
+                        broken = True
+                        error, tb = "worker process died (" + (str(exc) or "BrokenProcessPool") + ")", ""
+                    except Exception as exc:  # the task's own exception, re-raised here
+                        error, tb = _describe(exc)
+                    else:
+                        yield Outcome(key, result, attempts=n)
+                        continue
+                    if n <= retries:
+                        queue.append((key, args))
+                    else:
+                        yield Outcome(key, None, error, tb, attempts=n)
+                if broken:
+                    # Every other in-flight future fails too; collect them, then rebuild the pool.
+                    for fut in list(running):
+                        key, args = running.pop(fut)
+                        try:
+                            result = fut.result()
+                        except Exception as exc:
+                            n = attempts[id(key)] = attempts.get(id(key), 0) + 1
+                            if n <= retries:
+                                queue.append((key, args))
+                            else:
+                                yield Outcome(key, None, f"worker process died ({type(exc).__name__})", "", attempts=n)
+                        else:
+                            yield Outcome(key, result, attempts=attempts.get(id(key), 0) + 1)
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    pool = self._pool()
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
+
+    def close(self):
+        pass
+
+
+def _ray_call(fn, *args):
+    """The Ray task body: call ``fn`` (pickled by reference, imported on the worker)."""
+    return fn(*args)
+
+
+class RayExecutor:
+    """Tasks on a Ray cluster (``address``: "auto", "ray://host:10001", "host:6379"), or on a Ray
+    instance started here when ``address`` is None (with ``workers`` CPUs).
+
+    If Ray is already initialised in this process (a test fixture, a notebook), that connection
+    is used and left open.  Shared payloads go into the object store once (``ray.put``) and tasks
+    receive the reference, which Ray resolves on the worker (zero-copy for numpy arrays on the
+    same node).
+    """
+
+    name = "ray"
+
+    def __init__(self, address: str | None = None, workers: int | None = None):
+        import ray
+
+        self._ray = ray
+        self._owns = not ray.is_initialized()
+        if self._owns:
+            kwargs = dict(include_dashboard=False, log_to_driver=False)
+            if address is None and workers:
+                kwargs["num_cpus"] = int(workers)
+            ray.init(address=address, **kwargs)
+        self._refs = []  # keep shared objects alive for the whole batch
+
+    def share(self, payload):
+        ref = self._ray.put(payload)
+        self._refs.append(ref)
+        return ref
+
+    def run(self, fn: Callable, jobs: Iterable[tuple[Any, tuple]], retries: int = 2) -> Iterator[Outcome]:
+        ray = self._ray
+        remote = ray.remote(num_cpus=1, max_retries=retries, retry_exceptions=True)(_ray_call)
+        pending = {remote.remote(fn, *args): key for key, args in jobs}
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                key = pending.pop(ref)
+                try:
+                    result = ray.get(ref)
+                except ray.exceptions.RayTaskError as exc:  # the task raised, after its retries
+                    cause = exc.cause if getattr(exc, "cause", None) is not None else exc
+                    error, _ = _describe(cause)
+                    yield Outcome(key, None, error, str(exc)[-4000:], attempts=None)
+                except ray.exceptions.RayError as exc:  # worker/node died, after its retries
+                    yield Outcome(key, None, f"{type(exc).__name__}: {str(exc).strip().splitlines()[0]}",
+                                  str(exc)[-4000:], attempts=None)
+                else:
+                    yield Outcome(key, result, attempts=None)
+
+    def close(self):
+        self._refs.clear()
+        if self._owns and self._ray.is_initialized():
+            self._ray.shutdown()
+
+
+def make_executor(name: str, workers: int | None = None, address: str | None = None):
+    """``"local"`` -> :class:`LocalExecutor`, ``"ray"`` -> :class:`RayExecutor`."""
+    if name == "local":
+        return LocalExecutor(workers)
+    if name == "ray":
+        return RayExecutor(address, workers)
+    raise ValueError(f"unknown executor {name!r} (choose 'local' or 'ray')")
