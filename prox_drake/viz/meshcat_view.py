@@ -119,7 +119,7 @@ def keypoint_rays(camera, keypoints2d: np.ndarray, keypoints3d: np.ndarray, min_
 
 def publish_review(meshcat: Meshcat, review: Review, body_faces: int = 2500, scene_faces: int = 30000,
                    rays: bool = True, fps: float = 30.0, frustum_depth: float = 0.5,
-                   set_camera: bool = True) -> ViewStats:
+                   set_camera: bool = True, body_sink=None) -> ViewStats:
     """Draw a :class:`Review` into ``meshcat`` (replacing ``/review``) and set its animation.
 
     Args:
@@ -128,6 +128,8 @@ def publish_review(meshcat: Meshcat, review: Review, body_faces: int = 2500, sce
         rays: draw the keypoint rays.
         fps: playback rate of the timeline (frames of the review per second).
         set_camera: place the viewer's camera behind the recording camera, looking at the body.
+        body_sink: if given, the per-frame bodies are handed to this :class:`CompactBodies`
+            instead of being sent to Meshcat (their visibility and animation still are).
     """
     meshcat.Delete(ROOT)
     # The scans have their own floor; Meshcat's grid would z-fight with it.
@@ -171,18 +173,22 @@ def publish_review(meshcat: Meshcat, review: Review, body_faces: int = 2500, sce
         states = _decimated_states(review, dec, fr.vertices, review.contact_mask)
         pen_frames += bool(np.any(states == PENETRATING))
         contact_frames += bool(np.any(states == CONTACT))
-        meshcat.SetTriangleColorMesh(f"{ROOT}/fit/{key}", _cols(dec.apply(fr.vertices)), _faces(dec.faces),
-                                     _cols(state_colors(states, COLORS["fit"])))
-        groups.append(f"{ROOT}/fit/{key}")
+        bodies = [("fit", dec, fr.vertices, states, 1.0)]
         if fr.gt_vertices is not None:
-            meshcat.SetTriangleMesh(f"{ROOT}/gt/{key}", _cols(dec.apply(fr.gt_vertices)), _faces(dec.faces),
-                                    _rgba(COLORS["gt"], 0.6))
-            groups.append(f"{ROOT}/gt/{key}")
+            bodies.append(("gt", dec, fr.gt_vertices, np.zeros(dec.n_clusters, np.int8), 0.6))
         if fr.compare_vertices is not None:
-            cs = _decimated_states(review, dec_cmp, fr.compare_vertices, cmp_contact)
-            meshcat.SetTriangleColorMesh(f"{ROOT}/compare/{key}", _cols(dec_cmp.apply(fr.compare_vertices)),
-                                         _faces(dec_cmp.faces), _cols(state_colors(cs, COLORS["compare"])))
-            groups.append(f"{ROOT}/compare/{key}")
+            bodies.append(("compare", dec_cmp, fr.compare_vertices,
+                           _decimated_states(review, dec_cmp, fr.compare_vertices, cmp_contact), 1.0))
+        for kind, d, verts, st, alpha in bodies:
+            path = f"{ROOT}/{kind}/{key}"
+            if body_sink is not None:
+                body_sink.add(kind, path, d.apply(verts), d.faces, st, COLORS[kind], alpha)
+            elif kind == "gt":
+                meshcat.SetTriangleMesh(path, _cols(d.apply(verts)), _faces(d.faces), _rgba(COLORS[kind], alpha))
+            else:
+                meshcat.SetTriangleColorMesh(path, _cols(d.apply(verts)), _faces(d.faces),
+                                             _cols(state_colors(st, COLORS[kind])))
+            groups.append(path)
         if rays and cam is not None and fr.keypoints2d is not None:
             rs, re, os_, oe = keypoint_rays(cam, fr.keypoints2d, fr.keypoints3d)
             if len(rs):
@@ -217,11 +223,122 @@ def publish_review(meshcat: Meshcat, review: Review, body_faces: int = 2500, sce
                      contact_frames=contact_frames)
 
 
-def static_html(review: Review, **kwargs) -> tuple[str, ViewStats]:
+def static_html(review: Review, compact: bool = True, **kwargs) -> tuple[str, ViewStats]:
     """A self-contained HTML page of the review (Drake's ``StaticHtml``; no server needed).
 
+    With ``compact`` (default) the per-frame bodies are not embedded as Drake's float32
+    messages (~80 kB per 2.5 k-face frame, faces repeated per frame) but quantised: one shared
+    face index per body kind, vertex positions as uint16 on a 0.2 mm grid (or coarser for scenes
+    larger than 13 m) and one state byte per vertex, rebuilt into the same three.js objects by a
+    small script appended to Drake's page (see :class:`CompactBodies`).  Everything else
+    (scene, frustum, rays, visibility, the animation) is Drake's own output.
     Keyword arguments go to :func:`publish_review`.  Returns (html, stats).
     """
     meshcat = start_meshcat()
-    stats = publish_review(meshcat, review, **kwargs)
-    return meshcat.StaticHtml(), stats
+    sink = CompactBodies() if compact else None
+    stats = publish_review(meshcat, review, body_sink=sink, **kwargs)
+    html = meshcat.StaticHtml()
+    if sink is not None:
+        html = sink.inject(html)
+    return html, stats
+
+
+class CompactBodies:
+    """Collects per-frame bodies and writes them into a StaticHtml page, quantised.
+
+    Per kind (fit / gt / compare): the faces (M, 3) once, then per frame the vertices (C, 3)
+    quantised to uint16 over the bounding box of all frames, and a uint8 state per vertex
+    (FREE / CONTACT / PENETRATING) mapped to a colour palette in the page.  The script calls the
+    viewer's ``handle_command`` with the same ``set_object`` message Drake's
+    ``SetTriangleColorMesh`` sends (BufferGeometry with position/color/index, MeshPhongMaterial
+    with vertex colours), so the result is the same scene tree.
+    """
+
+    def __init__(self) -> None:
+        self.kinds: dict[str, dict] = {}
+
+    def add(self, kind: str, path: str, vertices: np.ndarray, faces: np.ndarray, states: np.ndarray,
+            base_rgb, alpha: float) -> None:
+        g = self.kinds.setdefault(kind, {"faces": np.asarray(faces, np.uint32), "paths": [], "verts": [],
+                                         "states": [], "base": tuple(base_rgb), "alpha": float(alpha)})
+        if len(faces) != len(g["faces"]) or np.any(np.asarray(faces) != g["faces"]):
+            raise ValueError(f"{kind}: every frame of a kind must share its faces")
+        g["paths"].append(path)
+        g["verts"].append(np.asarray(vertices, dtype=float))
+        g["states"].append(np.asarray(states, dtype=np.uint8))
+
+    def payload(self) -> list[dict]:
+        """JSON-able description of every kind (base64 blobs)."""
+        import base64
+
+        out = []
+        for kind, g in self.kinds.items():
+            v = np.stack(g["verts"])  # (T, C, 3)
+            lo, hi = v.reshape(-1, 3).min(axis=0), v.reshape(-1, 3).max(axis=0)
+            step = max(float(np.max(hi - lo)) / 65535.0, 2e-4)
+            q = np.clip(np.round((v - lo) / step), 0, 65535).astype("<u2")
+            palette = [list(g["base"]), list(COLORS["contact"]), list(COLORS["penetrating"])]
+            out.append({
+                "kind": kind, "paths": g["paths"], "n_vertices": int(v.shape[1]),
+                "origin": [float(x) for x in lo], "step": step, "palette": palette, "alpha": g["alpha"],
+                "index": base64.b64encode(g["faces"].astype("<u4").tobytes()).decode(),
+                "positions": base64.b64encode(q.tobytes()).decode(),
+                "states": base64.b64encode(np.stack(g["states"]).tobytes()).decode(),
+            })
+        return out
+
+    def inject(self, html: str) -> str:
+        """Insert the bodies' data and loader into Drake's page, inside its main script."""
+        import json
+
+        script = _COMPACT_JS.replace("__PAYLOAD__", json.dumps(self.payload()))
+        anchor = html.rfind('fetch("data:application/octet-binary')
+        end = html.find("</script>", anchor if anchor >= 0 else html.find("var viewer = new MeshCat.Viewer"))
+        if end < 0:
+            raise RuntimeError("unexpected StaticHtml layout: no script to extend")
+        return html[:end] + script + html[end:]
+
+
+# Runs synchronously after the viewer exists and before Drake's queued fetch() messages resolve,
+# so the objects are there when the visibility properties and the animation arrive.
+_COMPACT_JS = r"""
+(function () {
+  const kinds = __PAYLOAD__;
+  function bytes(s) {
+    const bin = atob(s); const u = new Uint8Array(bin.length);
+    for (let i = 0; i < bin.length; i++) u[i] = bin.charCodeAt(i);
+    return u;
+  }
+  for (const g of kinds) {
+    const index = new Uint32Array(bytes(g.index).buffer);
+    const q = new Uint16Array(bytes(g.positions).buffer);
+    const st = bytes(g.states);
+    const nv = g.n_vertices;
+    for (let f = 0; f < g.paths.length; f++) {
+      const pos = new Float32Array(nv * 3), col = new Float32Array(nv * 3);
+      for (let k = 0; k < nv * 3; k++) pos[k] = g.origin[k % 3] + q[f * nv * 3 + k] * g.step;
+      for (let k = 0; k < nv; k++) {
+        const c = g.palette[st[f * nv + k]];
+        col[3 * k] = c[0]; col[3 * k + 1] = c[1]; col[3 * k + 2] = c[2];
+      }
+      const gid = "prox-geom-" + g.kind + "-" + f, mid = "prox-mat-" + g.kind + "-" + f;
+      viewer.handle_command({
+        type: "set_object", path: g.paths[f],
+        object: {
+          metadata: {type: "Object", version: 4.5},
+          geometries: [{type: "BufferGeometry", uuid: gid, data: {
+            index: {itemSize: 3, type: "Uint32Array", array: index, normalized: false},
+            attributes: {
+              position: {itemSize: 3, type: "Float32Array", array: pos, normalized: false},
+              color: {itemSize: 3, type: "Float32Array", array: col, normalized: false}}}}],
+          materials: [{uuid: mid, type: "MeshPhongMaterial", color: 16777215, vertexColors: true,
+                       opacity: g.alpha, side: 2, transparent: g.alpha < 1, wireframe: false,
+                       wireframeLineWidth: 1.0, flatShading: true}],
+          object: {uuid: "prox-obj-" + g.kind + "-" + f, type: "Mesh", geometry: gid, material: mid,
+                   matrix: [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]}
+        }
+      });
+    }
+  }
+})();
+"""
