@@ -62,9 +62,10 @@ def _describe(exc: BaseException) -> tuple[str, str]:
 class LocalExecutor:
     """A process pool on this machine (``spawn`` processes, so workers start clean).
 
-    At most ``workers`` jobs are in flight: when a worker process dies the pool breaks and every
-    in-flight future fails, so keeping the queue no longer than the pool means only jobs that were
-    actually running are charged an attempt; the pool is then rebuilt and they are resubmitted.
+    At most ``workers`` jobs are in flight.  When a worker process dies the pool breaks and every
+    in-flight job fails with it; keeping the queue no longer than the pool means no queued job is
+    caught up in that, and jobs that were running side by side are rerun one at a time, so only a
+    job that kills its worker on its own is charged an attempt.  The pool is then rebuilt.
 
     Args:
         workers: processes (default: CPU count).
@@ -103,50 +104,62 @@ class LocalExecutor:
         return pool
 
     def run(self, fn: Callable, jobs: Iterable[tuple[Any, tuple]], retries: int = 2) -> Iterator[Outcome]:
-        queue = list(jobs)[::-1]  # pop() from the end keeps submission order
+        # Items: [key, args, solo].  A dead worker breaks the whole pool and kills every in-flight
+        # task, so the culprit is unknown when several were running: those tasks are then rerun
+        # one at a time ("solo"), and an attempt is charged only to a task that died alone.
+        queue = [[key, args, False] for key, args in jobs][::-1]  # pop() from the end keeps order
         attempts: dict[int, int] = {}
         pool = self._pool()
         running: dict = {}
+
+        def charge(item) -> int:
+            attempts[id(item[0])] = attempts.get(id(item[0]), 0) + 1
+            return attempts[id(item[0])]
+
         try:
             while queue or running:
-                while queue and len(running) < self.workers:
-                    key, args = queue.pop()
-                    running[pool.submit(fn, *args)] = (key, args)
+                while queue and not any(it[2] for it in running.values()) and len(running) < self.workers:
+                    if queue[-1][2] and running:
+                        break  # a solo item waits for the pool to drain
+                    item = queue.pop()
+                    running[pool.submit(fn, *item[1])] = item
+                    if item[2]:
+                        break
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
-                broken = False
-                for fut in done:
-                    key, args = running.pop(fut)
-                    n = attempts[id(key)] = attempts.get(id(key), 0) + 1
-                    try:
-                        result = fut.result()
-                    except BrokenProcessPool as exc:
-                        broken = True
-                        error, tb = "worker process died (" + (str(exc) or "BrokenProcessPool") + ")", ""
-                    except Exception as exc:  # the task's own exception, re-raised here
-                        error, tb = _describe(exc)
-                    else:
-                        yield Outcome(key, result, attempts=n)
-                        continue
-                    if n <= retries:
-                        queue.append((key, args))
-                    else:
-                        yield Outcome(key, None, error, tb, attempts=n)
-                if broken:
-                    # Every other in-flight future fails too; collect them, then rebuild the pool.
-                    for fut in list(running):
-                        key, args = running.pop(fut)
-                        try:
-                            result = fut.result()
-                        except Exception as exc:
-                            n = attempts[id(key)] = attempts.get(id(key), 0) + 1
-                            if n <= retries:
-                                queue.append((key, args))
-                            else:
-                                yield Outcome(key, None, f"worker process died ({type(exc).__name__})", "", attempts=n)
+                if any(isinstance(f.exception(), BrokenProcessPool) for f in done):
+                    # Every other in-flight future fails too (the pool kills its workers): collect them.
+                    wait(running)
+                    affected = []
+                    for fut, item in list(running.items()):
+                        del running[fut]
+                        if fut.exception() is None:
+                            yield Outcome(item[0], fut.result(), attempts=charge(item))
                         else:
-                            yield Outcome(key, result, attempts=attempts.get(id(key), 0) + 1)
+                            affected.append(item)
+                    for item in affected:
+                        if len(affected) > 1:
+                            item[2] = True  # culprit unknown: no charge, rerun alone
+                            queue.append(item)
+                            continue
+                        n = charge(item)
+                        if n <= retries:
+                            queue.append(item)
+                        else:
+                            yield Outcome(item[0], None, "worker process died (BrokenProcessPool)", "", attempts=n)
                     pool.shutdown(wait=False, cancel_futures=True)
                     pool = self._pool()
+                    continue
+                for fut in done:
+                    item = running.pop(fut)
+                    n = charge(item)
+                    if fut.exception() is None:
+                        yield Outcome(item[0], fut.result(), attempts=n)
+                        continue
+                    if n <= retries:
+                        queue.append(item)
+                    else:
+                        error, tb = _describe(fut.exception())
+                        yield Outcome(item[0], None, error, tb, attempts=n)
         finally:
             pool.shutdown(wait=False, cancel_futures=True)
 
