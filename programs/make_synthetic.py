@@ -47,6 +47,7 @@ def main(argv=None) -> int:
     ap.add_argument("--keypoint-sigma", type=float, default=3.0, help="keypoint pixel noise (std, px)")
     ap.add_argument("--quick", action="store_true",
                     help="tiny dataset for tests (1 scene, 2 frames, sdf-dim 64, image-scale 0.1) unless overridden")
+    ap.add_argument("--workers", type=int, default=2, help="scenes generated in parallel processes (same output)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     given = {a.lstrip("-").replace("-", "_") for a in (argv if argv is not None else sys.argv[1:]) if a.startswith("--")}
@@ -55,11 +56,11 @@ def main(argv=None) -> int:
         over = {k: getattr(args, k) for k in ("scenes", "frames", "sequences", "sequence_frames", "sdf_dim", "image_scale")
                 if k in given}
         cfg = SynthConfig.quick(args.out, args.seed, noise=noise, depth=not args.no_depth,
-                                progress=not args.no_progress, **over)
+                                progress=not args.no_progress, workers=args.workers, **over)
     else:
         cfg = SynthConfig(args.out, args.seed, scenes=args.scenes, frames=args.frames, sequences=args.sequences,
                           sequence_frames=args.sequence_frames, sdf_dim=args.sdf_dim, image_scale=args.image_scale,
-                          depth=not args.no_depth, noise=noise, progress=not args.no_progress)
+                          depth=not args.no_depth, noise=noise, progress=not args.no_progress, workers=args.workers)
     summary = generate(cfg)
     print(dumps(summary))
     return 0

@@ -212,11 +212,11 @@ def table(xy, yaw: float, rng: np.random.Generator, spacing: float, kind: str = 
     parts = box([-w / 2, -d / 2, h - t], [w / 2, d / 2, h], spacing, skip=())  # top, underside scanned
     if kind == "table":
         parts += _legs(w, d, h - t, 0.05, 0.04, spacing)
-    else:  # desk: side panels at both ends and a drawer block under the right end
+    else:  # desk: side panels at both ends and a drawer block under the left end
         for sx in (-1, 1):
             x0, x1 = sorted((sx * (w / 2 - 0.02), sx * (w / 2 - 0.05)))
             parts += box([x0, -d / 2 + 0.05, -SINK], [x1, d / 2 - 0.03, h - t], spacing, skip=("-z", "+z"))
-        parts += box([w / 2 - 0.45, -d / 2 + 0.08, -SINK], [w / 2 - 0.05, d / 2 - 0.03, h - t - 0.12], spacing, skip=("-z",))
+        parts += box([-w / 2 + 0.05, -d / 2 + 0.08, -SINK], [-w / 2 + 0.45, d / 2 - 0.03, h - t - 0.12], spacing, skip=("-z",))
     top = Top(center=np.asarray(xy, float), height=h, yaw=yaw, width=w, depth=d)
     return Furniture(kind, _place(parts, yaw, xy), _footprint(w, d, yaw, xy), h, top=top)
 

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+from trimesh.ray.ray_pyembree import RayMeshIntersector
 
 from prox_drake.io import Keypoints2D, write_calibration, write_cam2world, write_openpose_json
 from prox_drake.io.images import write_color, write_depth_png, write_mask_png
@@ -41,7 +42,7 @@ from prox_drake.synth import poses as P
 from prox_drake.synth import render as R
 from prox_drake.synth import sequences as S
 from prox_drake.synth.keypoints import KeypointModel, NoiseConfig
-from prox_drake.synth.placement import CONTACT_DIST, Placer, SceneQuery
+from prox_drake.synth.placement import CONTACT_DIST, Placer, SceneQuery, _wall_dir
 from prox_drake.synth.scenes import SCENE_NAMES, make_scene
 
 SCENE_KINDS = tuple(SCENE_NAMES)
@@ -53,7 +54,7 @@ STILL_ACTIONS = {
     "living_room": ("sit", "lean", "stand", "wall"),
     "office": ("sit", "lean", "stand", "sit"),
     "bedroom": ("lie", "stand", "sit", "lie"),
-    "open_area": ("stand", "walk_pose", "lean", "stand"),
+    "open_area": ("stand", "walk_pose", "lean", "walk_pose"),
 }
 
 
@@ -74,6 +75,7 @@ class SynthConfig:
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     depth_sigma: float = 0.001  # m per m^2
     progress: bool = True
+    workers: int = 1  # scenes generated in parallel processes
 
     @classmethod
     def quick(cls, out, seed: int = 0, **kw) -> "SynthConfig":
@@ -109,6 +111,12 @@ def _focus(scene) -> np.ndarray:
     return scene.size / 2
 
 
+def _wall_distance(scene, w: int, xy: np.ndarray) -> float:
+    """Distance (m) from xy to wall ``w``'s plane."""
+    o, n = scene.walls[w]
+    return float(np.dot(np.asarray(xy) - o[:2], n[:2]))
+
+
 def _free_spot(scene, rng, center, radius, margin=0.45) -> np.ndarray | None:
     for _ in range(50):
         xy = center + rng.uniform(-radius, radius, 2)
@@ -132,22 +140,21 @@ def _still(pl: Placer, scene, action: str, shape, rng) -> tuple[object, str] | N
         tops = [f.top for f in scene.furniture if f.kind in ("table", "desk")]
         top = tops[rng.integers(len(tops))]
         for side in rng.permutation([-1, 1]):
-            lateral = rng.uniform(0.15, 0.3) if scene.kind == "office" else None
-            stand = top.to_world([0.0, side * (top.depth / 2 + 0.4)])
-            if not (scene.inside(stand, 0.35)[0] and scene.clear_of_furniture(stand, 0.25)[0]):
+            # office: the right half of the desk front is free of the chair
+            lateral = rng.uniform(0.2, 0.35) if scene.kind == "office" else rng.uniform(-0.2, 0.2) * (top.width - 0.6)
+            stand = top.to_world([lateral, side * (top.depth / 2 + 0.35)])
+            if not (scene.inside(stand, 0.3)[0] and scene.clear_of_furniture(stand, 0.15)[0]):
                 continue
             res = pl.leaning(shape, top, int(side), rng, lateral=lateral)
             if res:
                 return res, "lean_table"
         return None
     if action == "wall":
-        walls = np.argsort([np.linalg.norm(o[:2] + 0 - focus) for o, _ in scene.walls])
+        walls = np.argsort([_wall_distance(scene, w, focus) for w in range(4)])
         for w in walls[:2]:
             o, n = scene.walls[w]
             along = rng.uniform(0.2, 0.8)
             length = scene.size[0] if w in (0, 2) else scene.size[1]
-            from prox_drake.synth.placement import _wall_dir
-
             spot = o[:2] + _wall_dir(w) * along * length + n[:2] * 0.5
             if w == scene.door[0] and abs(along * length - scene.door[1]) < 0.9:
                 continue
@@ -213,7 +220,7 @@ def place_camera(scene, query: SceneQuery, targets: np.ndarray, rng) -> np.ndarr
         t[idx] = np.linalg.norm(loc - eye, axis=1)
         visible = inside & (t > L - 0.05)
         horiz = np.linalg.norm(d[:, :2], axis=1)
-        score = visible.mean() + inside.mean() - 0.5 * np.mean((horiz < 2.0) | (horiz > 4.0))
+        score = visible.mean() + inside.mean() - 2.0 * np.mean((horiz < 2.0) | (horiz > 4.0))
         if score > best_score:
             best, best_score = cam.X_WC.copy(), score
     if best is None:
@@ -226,14 +233,15 @@ def _write_frame(cfg: SynthConfig, rec: str, i: int, placed, label: str, cam, re
     name = frame_name(i)
     out = placed.out
     body = trimesh.Trimesh(out.vertices, model.faces, process=False)
+    body_rays = RayMeshIntersector(body)  # one BVH per frame, shared by colour and depth
     kp, clean, occ, swapped = kp_model.detect(cam, out.keypoints, query.rays, rng)
     write_openpose_json(cfg.out / "keypoints" / rec / f"{name}_keypoints.json", [Keypoints2D(body=kp)])
     rdir = cfg.out / "recordings" / rec
-    bgr, mask = renderer.color_and_mask(cam, body, cfg.image_scale)
+    bgr, mask = renderer.color_and_mask(cam, body, cfg.image_scale, body_rays)
     write_color(rdir / "Color" / f"{name}.jpg", bgr)
     write_mask_png(rdir / "BodyIndexColor" / f"{name}.png", mask)
     if cfg.depth:
-        write_depth_png(rdir / "Depth" / f"{name}.png", renderer.depth(cam, body, rng, cfg.depth_sigma))
+        write_depth_png(rdir / "Depth" / f"{name}.png", renderer.depth(cam, body, rng, cfg.depth_sigma, body_rays))
     surf = np.asarray(model.surface_ids)
     d = query.signed(out.vertices[surf])
     contact = np.zeros(len(out.vertices), dtype=bool)
@@ -254,63 +262,83 @@ def _write_frame(cfg: SynthConfig, rec: str, i: int, placed, label: str, cam, re
 
 
 def generate(cfg: SynthConfig) -> dict:
-    """Generate the dataset described by ``cfg``; returns a summary dict (also printed by the CLI)."""
-    from prox_drake.body import load_body_model
-    from prox_drake.scene import SDFGrid
+    """Generate the dataset described by ``cfg``; returns a summary dict (also printed by the CLI).
 
+    Scenes are independent (own random streams, subject numbers fixed by the plan), so with
+    ``cfg.workers > 1`` they run in parallel processes and the output is the same.
+    """
     t_start = time.time()
     cfg.out = Path(cfg.out)
-    model = load_body_model("anny")
     write_calibration(cfg.out / "calibration" / "Color.json", R.COLOR_FX, R.COLOR_FY, R.COLOR_CX, R.COLOR_CY,
                       view_mtx=np.hstack([R.R_CD, R.P_CD[:, None]]))
     write_calibration(cfg.out / "calibration" / "IR.json", R.IR_FX, R.IR_FY, R.IR_CX, R.IR_CY)
     plan = _plan(cfg)
-    total = sum(len(recs) for recs in plan.values())
-    summary = {"out": str(cfg.out), "seed": cfg.seed, "scenes": {}, "recordings": {}}
-    bar = _bar(cfg, sum(n for recs in plan.values() for _, n in recs))
-    subject = 0
+    jobs, subject = [], 0
     for si, kind in enumerate(cfg.scenes):
-        scene = make_scene(kind, _rng(cfg.seed, si, 0), spacing=cfg.spacing)
-        scene.mesh.export(_mk(cfg.out / "scenes" / f"{scene.name}.ply"))
-        grid = SDFGrid.from_mesh(scene.mesh, dim=cfg.sdf_dim, padding=0.3, progress=False, cache=True)
-        grid.save_prox(_mk(cfg.out / "sdf" / "x").parent, scene.name)
-        query = SceneQuery(scene.mesh, grid)
-        pl = Placer(model, query)
-        recs = []  # (rec name, kind, frames [(Placed, label)], shape)
-        for ri, (rkind, n) in enumerate(plan[kind]):
-            subject += 1
-            rng = _rng(cfg.seed, si, 10 + ri)
-            rec = f"{scene.name}_{subject:05d}_{ri + 1:02d}"
-            shape = _subject(pl, scene, rng, need_seat=rkind in ("still", "sit_down", "stand_up") and kind != "open_area")
-            frames = _make_recording(pl, scene, rkind, n, shape, rng)
-            recs.append((rec, rkind, frames, shape))
-        targets = np.concatenate([pd.out.keypoints for _, _, fr, _ in recs for pd, _ in fr])
-        X_WC = place_camera(scene, query, targets, _rng(cfg.seed, si, 1))
-        write_cam2world(cfg.out / "cam2world" / f"{scene.name}.json", X_WC)
-        cam = R.color_camera(X_WC)
-        renderer = R.Renderer(scene.mesh, scene.face_colors, query.rays)
-        summary["scenes"][scene.name] = {"kind": kind, "faces": int(len(scene.mesh.faces)), "sdf_dim": cfg.sdf_dim,
-                                         "camera_height": round(float(X_WC[2, 3]), 3)}
-        for ri, (rec, rkind, frames, shape) in enumerate(recs):
-            rng = _rng(cfg.seed, si, 100 + ri)
-            kp_model = KeypointModel(rng, cfg.noise)
-            infos = []
-            for i, (placed, label) in enumerate(frames):
-                infos.append(_write_frame(cfg, rec, i, placed, label, cam, renderer, kp_model, model, query, rng))
-                bar.update(1)
-            meta = {"scene": scene.name, "scene_kind": kind, "recording": rec, "action": rkind, "fps": FPS,
-                    "seed": cfg.seed, "model": "anny", "shape": [float(v) for v in shape],
-                    "keypoint_noise": cfg.noise.as_dict(), "keypoint_offsets_px": kp_model.offsets.round(6).tolist(),
-                    "depth_sigma_per_m2": cfg.depth_sigma, "image_scale": cfg.image_scale,
-                    "camera_X_WC": X_WC.tolist(), "frames": infos}
-            atomic_write_json(cfg.out / "ground_truth" / rec / "meta.json", meta)
-            summary["recordings"][rec] = {"action": rkind, "frames": len(frames),
-                                          "actions": sorted({f["action"] for f in infos})}
-    bar.close()
+        jobs.append((cfg, si, kind, plan[kind], subject))
+        subject += len(plan[kind])
+    workers = max(1, min(cfg.workers, len(jobs)))
+    if workers > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("fork").Pool(workers) as pool:
+            parts = pool.starmap(_scene_job, jobs)
+    else:
+        parts = [_scene_job(*job) for job in jobs]
+    summary = {"out": str(cfg.out), "seed": cfg.seed, "scenes": {}, "recordings": {}}
+    for scenes, recs in parts:
+        summary["scenes"].update(scenes)
+        summary["recordings"].update(recs)
     summary["seconds"] = round(time.time() - t_start, 1)
-    summary["n_recordings"] = total
+    summary["n_recordings"] = len(summary["recordings"])
     summary["n_frames"] = sum(r["frames"] for r in summary["recordings"].values())
     return summary
+
+
+def _scene_job(cfg: SynthConfig, si: int, kind: str, plan: list, subject0: int) -> tuple[dict, dict]:
+    """Build scene ``si`` of ``kind``, its recordings (``plan``) and write all its files."""
+    from prox_drake.body import load_body_model
+    from prox_drake.scene import SDFGrid
+
+    model = load_body_model("anny")
+    scene = make_scene(kind, _rng(cfg.seed, si, 0), spacing=cfg.spacing)
+    scene.mesh.export(_mk(cfg.out / "scenes" / f"{scene.name}.ply"))
+    grid = SDFGrid.from_mesh(scene.mesh, dim=cfg.sdf_dim, padding=0.3, progress=False, cache=True)
+    grid.save_prox(_mk(cfg.out / "sdf" / "x").parent, scene.name)
+    query = SceneQuery(scene.mesh, grid)
+    pl = Placer(model, query)
+    bar = _bar(cfg, sum(n for _, n in plan), scene.name, si % max(cfg.workers, 1))
+    recs = []  # (rec name, kind, frames [(Placed, label)], shape)
+    for ri, (rkind, n) in enumerate(plan):
+        rng = _rng(cfg.seed, si, 10 + ri)
+        rec = f"{scene.name}_{subject0 + ri + 1:05d}_{ri + 1:02d}"
+        shape = _subject(pl, scene, rng, need_seat=rkind in ("still", "sit_down", "stand_up") and kind != "open_area")
+        frames = _make_recording(pl, scene, rkind, n, shape, rng)
+        recs.append((rec, rkind, frames, shape))
+    targets = np.concatenate([pd.out.keypoints for _, _, fr, _ in recs for pd, _ in fr])
+    X_WC = place_camera(scene, query, targets, _rng(cfg.seed, si, 1))
+    write_cam2world(cfg.out / "cam2world" / f"{scene.name}.json", X_WC)
+    cam = R.color_camera(X_WC)
+    renderer = R.Renderer(scene.mesh, scene.face_colors, query.rays)
+    scenes = {scene.name: {"kind": kind, "faces": int(len(scene.mesh.faces)), "sdf_dim": cfg.sdf_dim,
+                           "camera_height": round(float(X_WC[2, 3]), 3)}}
+    out = {}
+    for ri, (rec, rkind, frames, shape) in enumerate(recs):
+        rng = _rng(cfg.seed, si, 100 + ri)
+        kp_model = KeypointModel(rng, cfg.noise)
+        infos = []
+        for i, (placed, label) in enumerate(frames):
+            infos.append(_write_frame(cfg, rec, i, placed, label, cam, renderer, kp_model, model, query, rng))
+            bar.update(1)
+        meta = {"scene": scene.name, "scene_kind": kind, "recording": rec, "action": rkind, "fps": FPS,
+                "seed": cfg.seed, "model": "anny", "shape": [float(v) for v in shape],
+                "keypoint_noise": cfg.noise.as_dict(), "keypoint_offsets_px": kp_model.offsets.round(6).tolist(),
+                "depth_sigma_per_m2": cfg.depth_sigma, "image_scale": cfg.image_scale,
+                "camera_X_WC": X_WC.tolist(), "frames": infos}
+        atomic_write_json(cfg.out / "ground_truth" / rec / "meta.json", meta)
+        out[rec] = {"action": rkind, "frames": len(frames), "actions": sorted({f["action"] for f in infos})}
+    bar.close()
+    return scenes, out
 
 
 def _mk(path: Path) -> Path:
@@ -318,11 +346,11 @@ def _mk(path: Path) -> Path:
     return path
 
 
-def _bar(cfg, total):
+def _bar(cfg, total, desc, position):
     if cfg.progress:
         from tqdm import tqdm
 
-        return tqdm(total=total, unit="frame", desc="synthetic")
+        return tqdm(total=total, unit="frame", desc=desc, position=position, leave=cfg.workers <= 1)
 
     class _Null:
         def update(self, n):

@@ -73,9 +73,15 @@ class SceneQuery:
 
     def part_gaps(self, verts: np.ndarray, parts: dict) -> dict:
         """{part: min over its vertices of max(signed distance, 0)} in metres."""
-        out = {}
-        for name, ids in parts.items():
-            out[name] = float(max(self.signed(verts[ids]).min(), 0.0))
+        names = list(parts)
+        if not names:
+            return {}
+        ids = [np.asarray(parts[n]) for n in names]
+        d = self.signed(verts[np.concatenate(ids)])  # one query for all parts
+        out, k = {}, 0
+        for name, i in zip(names, ids):
+            out[name] = float(max(d[k : k + len(i)].min(), 0.0))
+            k += len(i)
         return out
 
 
@@ -247,8 +253,6 @@ class Placer:
         lo, hi = -0.5, 0.6
         res_lo, f_lo = place(lo)
         res_hi, f_hi = place(hi)
-        if getattr(self, "debug", False):
-            print("sit bracket", f_lo, f_hi)
         if f_lo is None or f_hi is None or f_lo < 0 or f_hi > 0:
             return None  # legs too long / too short for this seat
         best = None
@@ -328,7 +332,7 @@ class Placer:
     def leaning(self, shape, top, edge_side: int, rng, lateral: float | None = None) -> Placed | None:
         """Stand at a table edge (local -y if ``edge_side`` < 0 else +y), ``lateral`` metres
         from its middle, and put both hands on the top."""
-        bend = rng.uniform(0.35, 0.6)
+        bend0 = rng.uniform(0.35, 0.6)
         gap_front = rng.uniform(0.02, 0.06)
         lateral = rng.uniform(-0.2, 0.2) * (top.width - 0.6) if lateral is None else lateral
         yaw = top.yaw + (0.0 if edge_side > 0 else np.pi)  # face the table
@@ -336,13 +340,16 @@ class Placer:
         state = rng.integers(1 << 31)
 
         def place(flex):
-            pose = P.leaning(self.kit, np.random.default_rng(state), flex, bend)
+            pose = P.leaning(self.kit, np.random.default_rng(state), flex, bend)  # bend: set below
             p = self.params(shape, pose, np.eye(3), [0, 0, 0])
             o = self.forward(p)
             hands = np.concatenate([self.parts["L_Hand"], self.parts["R_Hand"]])
-            # Front of what is below the hands (legs, hips): that must clear the table edge;
-            # the bent torso and the arms overhang the top.
-            below = o.vertices[self.surf][o.vertices[self.surf, 2] < o.vertices[hands, 2].min() - 0.03]
+            # Front of what is below the table top (legs, hips) must clear the edge; the bent
+            # torso and the arms overhang the top.  Heights are above the soles (standing).
+            Vs = o.vertices[self.surf]
+            wrists = o.joints[[self.m.joint_index("wrist.L"), self.m.joint_index("wrist.R")]]
+            arm = np.min(np.linalg.norm(Vs[:, None] - wrists[None], axis=2), axis=1) < 0.3  # hands, forearms
+            below = Vs[(Vs[:, 2] - Vs[:, 2].min() < top.height + 0.03) & ~arm]
             front = below[:, 1].min()  # body -Y is forward
             edge = top.to_world([lateral, edge_side * top.depth / 2])
             out_dir = -(R @ [0, -1, 0])[:2]  # from the table towards the person
@@ -358,19 +365,22 @@ class Placer:
             return (p, o, over), max(g["L_Hand"], g["R_Hand"]) - max(g["L_Leg"], g["R_Leg"])
 
         # Scan down from raised arms (feet on the floor, f > 0) to the first flexion at which
-        # the hands land on the top (f < 0); that brackets the root of f.
-        hi, f_hi = 1.3, place(1.3)[1]
-        lo = f_lo = None
-        for flex in np.arange(1.15, -0.31, -0.15):
-            f = place(flex)[1]
-            if f is None:
-                return None
-            if f < 0:
-                lo, f_lo = flex, f
+        # the hands land on the top (f < 0); that brackets the root of f.  Tall people may need
+        # to bend further: retry with a deeper bend.
+        for extra in (0.0, 0.2, 0.4):
+            bend = bend0 + extra
+            hi, f_hi = 1.3, place(1.3)[1]
+            lo = f_lo = None
+            for flex in np.arange(1.15, -0.31, -0.15):
+                f = place(flex)[1]
+                if f is None:
+                    return None
+                if f < 0:
+                    lo, f_lo = flex, f
+                    break
+                hi, f_hi = flex, f
+            if lo is not None and f_hi is not None and f_hi > 0:
                 break
-            hi, f_hi = flex, f
-        if getattr(self, "debug", False):
-            print("lean bracket", lo, f_lo, hi, f_hi)
         if lo is None or f_hi is None or f_hi < 0:
             return None
         best = None

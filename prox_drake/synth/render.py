@@ -58,6 +58,7 @@ class Renderer:
         self.colors = np.asarray(face_colors, dtype=float)
         self.rays = rays if rays is not None else RayMeshIntersector(mesh)
         self.normals = np.asarray(mesh.face_normals)
+        self._cache: dict = {}
 
     @staticmethod
     def _hits(rays, origin: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -69,19 +70,31 @@ class Renderer:
         f[idx] = tri
         return t, f
 
-    def cast(self, X_WK: np.ndarray, K: np.ndarray, size: tuple[int, int], body: trimesh.Trimesh | None):
+    def _scene_layer(self, X_WK: np.ndarray, K: np.ndarray, size: tuple[int, int]):
+        """Per-pixel rays and the static scene's first hits for one camera (cached: the
+        cameras never move, so only the body is cast per frame)."""
+        key = (X_WK.tobytes(), K.tobytes(), tuple(size))
+        if key not in self._cache:
+            w, h = size
+            u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
+            d_K = np.stack([(u.ravel() - K[0, 2]) / K[0, 0], (v.ravel() - K[1, 2]) / K[1, 1], np.ones(u.size)], 1)
+            zscale = 1.0 / np.linalg.norm(d_K, axis=1)  # camera z per metre along the unit ray
+            dirs = (d_K * zscale[:, None]) @ X_WK[:3, :3].T
+            t_s, f_s = self._hits(self.rays, X_WK[:3, 3], dirs)
+            self._cache[key] = (dirs, zscale, t_s, f_s)
+        return self._cache[key]
+
+    def cast(self, X_WK: np.ndarray, K: np.ndarray, size: tuple[int, int], body: trimesh.Trimesh | None,
+             body_rays: RayMeshIntersector | None = None):
         """Cast one ray per pixel centre of a pinhole camera K (3, 3) at pose X_WK.
 
+        Body rays are cast only inside the body's projected bounding box.
         Returns per pixel (H, W): z (camera-frame depth, inf = nothing hit), is_body (bool),
         cos (|cos| between ray and surface normal), rgb (H, W, 3) float albedo.
         """
         w, h = size
-        u, v = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
-        d_K = np.stack([(u.ravel() - K[0, 2]) / K[0, 0], (v.ravel() - K[1, 2]) / K[1, 1], np.ones(u.size)], 1)
-        zscale = 1.0 / np.linalg.norm(d_K, axis=1)  # camera z per metre along the unit ray
-        dirs = (d_K * zscale[:, None]) @ X_WK[:3, :3].T
+        dirs, zscale, t_s, f_s = self._scene_layer(X_WK, K, size)
         origin = X_WK[:3, 3]
-        t_s, f_s = self._hits(self.rays, origin, dirs)
         t = t_s.copy()
         is_body = np.zeros(len(dirs), dtype=bool)
         normal = np.zeros_like(dirs)
@@ -90,17 +103,30 @@ class Renderer:
         normal[hit] = self.normals[f_s[hit]]
         rgb[hit] = self.colors[f_s[hit]]
         if body is not None:
-            t_b, f_b = self._hits(RayMeshIntersector(body), origin, dirs)
-            front = t_b < t_s
-            t[front] = t_b[front]
-            is_body = front
-            normal[front] = body.face_normals[f_b[front]]
-            rgb[front] = BODY_RGB
+            p_K = (body.vertices - origin) @ X_WK[:3, :3]
+            front = p_K[:, 2] > 0.05
+            if front.any():
+                uv = p_K[front, :2] / p_K[front, 2:] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+                lo = np.floor(uv.min(axis=0)).astype(int) - 2
+                hi = np.ceil(uv.max(axis=0)).astype(int) + 2
+                u0, v0 = max(lo[0], 0), max(lo[1], 0)
+                u1, v1 = min(hi[0], w - 1), min(hi[1], h - 1)
+                if u1 >= u0 and v1 >= v0:
+                    vv, uu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1]
+                    ids = (vv * w + uu).ravel()
+                    rays = body_rays if body_rays is not None else RayMeshIntersector(body)
+                    t_b, f_b = self._hits(rays, origin, dirs[ids])
+                    closer = t_b < t_s[ids]
+                    sel = ids[closer]
+                    t[sel] = t_b[closer]
+                    is_body[sel] = True
+                    normal[sel] = body.face_normals[f_b[closer]]
+                    rgb[sel] = BODY_RGB
         cos = np.abs(np.einsum("ij,ij->i", normal, dirs))
         z = t * zscale
         return z.reshape(h, w), is_body.reshape(h, w), cos.reshape(h, w), rgb.reshape(h, w, 3)
 
-    def color_and_mask(self, camera: Camera, body: trimesh.Trimesh, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    def color_and_mask(self, camera: Camera, body: trimesh.Trimesh, scale: float, body_rays=None) -> tuple[np.ndarray, np.ndarray]:
         """Colour image (1080, 1920, 3) uint8 BGR and body mask (1080, 1920) bool, ray cast at
         ``scale`` x full resolution and upsampled (nearest) to full size."""
         W, H = camera.width, camera.height
@@ -108,7 +134,7 @@ class Renderer:
         sx, sy = w / W, h / H
         # A low-res pixel centre (i + 0.5) covers full-res (i + 0.5) / s - 0.5.
         K = np.array([[camera.fx * sx, 0, (camera.cx + 0.5) * sx - 0.5], [0, camera.fy * sy, (camera.cy + 0.5) * sy - 0.5], [0, 0, 1]])
-        z, is_body, cos, rgb = self.cast(camera.X_WC, K, (w, h), body)
+        z, is_body, cos, rgb = self.cast(camera.X_WC, K, (w, h), body, body_rays)
         shade = 0.35 + 0.65 * cos
         img = np.where(np.isfinite(z)[..., None], rgb * shade[..., None], 30.0)
         bgr = np.clip(img[..., ::-1], 0, 255).astype(np.uint8)
@@ -116,7 +142,8 @@ class Renderer:
         mask = cv2.resize(is_body.astype(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST).astype(bool)
         return bgr, mask
 
-    def depth(self, camera: Camera, body: trimesh.Trimesh, rng: np.random.Generator, sigma: float = 0.001) -> np.ndarray:
+    def depth(self, camera: Camera, body: trimesh.Trimesh, rng: np.random.Generator, sigma: float = 0.001,
+              body_rays=None) -> np.ndarray:
         """Kinect-like depth (424, 512) in metres (0 = no measurement) from the IR camera.
 
         Noise: Gaussian with std ``sigma * z^2`` (m, z in m); dropouts at grazing angles
@@ -124,7 +151,7 @@ class Renderer:
         next to a > 5 cm jump), outside 0.5-4.5 m, and 0.3 % at random.
         """
         K = np.array([[IR_FX, 0, IR_CX], [0, IR_FY, IR_CY], [0, 0, 1.0]])
-        z, _, cos, _ = self.cast(ir_pose(camera), K, IR_SIZE, body)
+        z, _, cos, _ = self.cast(ir_pose(camera), K, IR_SIZE, body, body_rays)
         z = np.where(np.isfinite(z), z, 0.0)
         noisy = z + rng.normal(0.0, 1.0, z.shape) * sigma * z**2
         u = rng.random(z.shape)

@@ -149,7 +149,8 @@ def make_scene(kind: str, rng: np.random.Generator, spacing: float = 0.04) -> Sy
         door_wall = 0
     else:  # open_area
         W, D = rng.uniform(6.5, 7.5), rng.uniform(5.5, 6.5)
-        items.append(fur.table([W - 1.0, D - 0.7], 0.0, rng, fs))
+        # A table not far from the middle (the camera sees it with the walkers) and a chair by a wall.
+        items.append(fur.table([W / 2 + rng.uniform(1.1, 1.3), D / 2 + rng.uniform(0.8, 1.0)], 0.0, rng, fs))
         items.append(fur.chair([0.5, D - 1.0], np.pi / 2, rng, fs))
         door_wall = 0
     size = np.array([W, D])
