@@ -117,6 +117,42 @@ def keypoint_rays(camera, keypoints2d: np.ndarray, keypoints3d: np.ndarray, min_
     return np.tile(c, (len(ends), 1)), ends, ends, keypoints3d[ok]
 
 
+def viewer_eye(camera, target: np.ndarray, scan: trimesh.Trimesh | None) -> np.ndarray:
+    """Where to put the viewer's eye (W, m): behind the recording camera (moved back horizontally,
+    10 cm higher), so its frustum and rays are in view, but no farther back than the scan allows:
+    cameras stand near walls, and an eye behind a wall (or over its top) shows the wall.  Candidates
+    are tried from far to near; the first whose segments to the camera centre and to ``target``
+    cross no scan triangle is used.
+    """
+    forward = camera.R_WC[:, 2].copy()
+    forward[2] = 0.0
+    norm = np.linalg.norm(forward)
+    forward = forward / norm if norm > 1e-6 else np.zeros(3)
+    up = np.array([0.0, 0.0, 0.1])
+    candidates = [camera.p_WC - t * forward + up for t in (1.0, 0.7, 0.45, 0.25, 0.1)]
+    if scan is None:
+        return candidates[0]
+    starts, ends = [], []
+    for eye in candidates:
+        starts += [target, camera.p_WC]
+        ends += [eye, eye]
+    starts, ends = np.asarray(starts), np.asarray(ends)
+    vec = ends - starts
+    length = np.linalg.norm(vec, axis=1)
+    try:
+        locs, ray_ids, _ = scan.ray.intersects_location(starts, vec / length[:, None], multiple_hits=True)
+    except Exception:  # no ray backend: keep the default view
+        return candidates[0]
+    blocked = np.zeros(len(starts), dtype=bool)
+    for loc, r in zip(locs, ray_ids):
+        # Hits at the start (the body's seat, the camera's mount) do not block the view.
+        d = np.linalg.norm(loc - starts[r])
+        blocked[r] |= 0.05 < d < length[r] + 0.05
+    blocked = blocked.reshape(-1, 2).any(axis=1)
+    free = np.flatnonzero(~blocked)
+    return candidates[int(free[0])] if len(free) else camera.p_WC + up
+
+
 def publish_review(meshcat: Meshcat, review: Review, body_faces: int = 2500, scene_faces: int = 30000,
                    rays: bool = True, fps: float = 30.0, frustum_depth: float = 0.5,
                    set_camera: bool = True, body_sink=None) -> ViewStats:
@@ -139,6 +175,7 @@ def publish_review(meshcat: Meshcat, review: Review, body_faces: int = 2500, sce
 
     # --- scene
     n_scene_v = n_scene_f = 0
+    scan = None
     if review.scene_mesh_path is not None and review.scene_mesh_path.is_file():
         scan = trimesh.load(review.scene_mesh_path, process=False, force="mesh")
         sv, sf = np.asarray(scan.vertices), np.asarray(scan.faces)
@@ -215,9 +252,7 @@ def publish_review(meshcat: Meshcat, review: Review, body_faces: int = 2500, sce
 
     if set_camera and cam is not None:
         target = np.asarray(first.vertices).mean(axis=0)
-        back = cam.R_WC[:, 2]
-        eye = cam.p_WC - 0.8 * back + np.array([0.0, 0.0, 0.4])
-        meshcat.SetCameraPose(eye, target)
+        meshcat.SetCameraPose(viewer_eye(cam, target, scan), target)
     return ViewStats(n_frames=n, body_vertices=dec.n_clusters, body_faces=len(dec.faces),
                      scene_vertices=n_scene_v, scene_faces=n_scene_f, penetrating_frames=pen_frames,
                      contact_frames=contact_frames)

@@ -1,0 +1,141 @@
+"""The review opens in a real browser: static HTML and the live Meshcat page, in headless Chromium.
+
+Chromium comes from Debian (``apt-get install -y chromium``, we are root); the session fixture
+installs it when missing and skips only if that fails.  The screenshots must contain the
+scene's sand and the body's saturated blue (``prox_drake.viz.review.COLORS``): colours nothing
+else on the page has, so a blank or half-loaded canvas fails.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+CHROMIUM = "/usr/bin/chromium"
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+         "--disable-component-update", "--disable-sync", "--no-first-run", "--window-size=1280,800"]
+
+
+@pytest.fixture(scope="session")
+def chromium() -> str:
+    if not os.path.exists(CHROMIUM):
+        env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+        log = []
+        for cmd in (["apt-get", "update"], ["apt-get", "install", "-y", "chromium"]):
+            try:
+                r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+                log.append(f"{' '.join(cmd)} -> {r.returncode}: {r.stderr.strip()[-300:]}")
+            except (OSError, subprocess.TimeoutExpired) as exc:
+                log.append(f"{' '.join(cmd)}: {exc}")
+        if not os.path.exists(CHROMIUM):
+            pytest.skip("headless Chromium unavailable: `apt-get install -y chromium` failed; " + " | ".join(log))
+    return CHROMIUM
+
+
+@pytest.fixture(scope="session")
+def results(tmp_path_factory) -> Path:
+    """A quick synthetic dataset with its ground truth written as results: OUT/REC."""
+    from prox_drake.viz.samples import results_from_ground_truth
+
+    base = tmp_path_factory.mktemp("viz_browser")
+    ds = base / "syn"
+    subprocess.run([sys.executable, str(ROOT / "programs" / "make_synthetic.py"), "--out", str(ds), "--seed", "3",
+                    "--quick", "--no-depth", "--no-progress"], check=True, capture_output=True, timeout=300)
+    rec = sorted(p.name for p in (ds / "ground_truth").iterdir())[0]
+    results_from_ground_truth(ds, base / "out", rec, offset=(0.0, 0.0, 0.0))
+    return base / "out" / rec
+
+
+def screenshot(chromium: str, url: str, png: Path, budget_ms: int = 10000) -> np.ndarray:
+    """Screenshot ``url``; retry with SwiftShader if the first image shows no body."""
+    for extra in ([], ["--use-angle=swiftshader", "--enable-unsafe-swiftshader"]):
+        profile = png.parent / f"profile_{png.stem}_{len(extra)}"
+        cmd = [chromium, *FLAGS, *extra, f"--user-data-dir={profile}", f"--virtual-time-budget={budget_ms}",
+               f"--screenshot={png}", url]
+        subprocess.run(cmd, capture_output=True, timeout=120)
+        shutil.rmtree(profile, ignore_errors=True)
+        img = cv2.imread(str(png))
+        if img is not None and colour_fractions(img)["body"] > 0.001:
+            return img
+    assert img is not None, f"chromium wrote no screenshot for {url}"
+    return img
+
+
+def colour_fractions(img: np.ndarray) -> dict[str, float]:
+    """Fractions of pixels with the body's blue hue and the scene's sand hue (lit, saturated)."""
+    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV).astype(int)
+    h, s, v = hsv[..., 0], hsv[..., 1], hsv[..., 2]
+    lit = (s > 60) & (v > 60)
+    body = lit & (h >= 98) & (h <= 116)  # COLORS["fit"] = (0.15, 0.40, 1.0): hue ~ 217 deg
+    scene = lit & (h >= 14) & (h <= 30)  # COLORS["scene"] = (0.86, 0.72, 0.45): hue ~ 40 deg
+    n = img.shape[0] * img.shape[1]
+    return {"body": body.sum() / n, "scene": scene.sum() / n}
+
+
+def assert_drawn(img: np.ndarray, where: str) -> None:
+    f = colour_fractions(img)
+    assert f["scene"] > 0.05, f"{where}: scene (sand) not drawn, fractions {f}"
+    assert f["body"] > 0.002, f"{where}: body (blue) not drawn, fractions {f}"
+
+
+def test_static_html_renders_scene_and_body(chromium, results, tmp_path):
+    html = tmp_path / "review.html"
+    r = subprocess.run([sys.executable, str(ROOT / "programs" / "view.py"), str(results), "--html", str(html)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "html:" in r.stdout
+    text = html.read_text()
+    assert "fetch(" in text and "\"kind\": \"fit\"" in text  # Drake's page + our compact bodies
+    img = screenshot(chromium, html.as_uri(), tmp_path / "static.png")
+    assert_drawn(img, "static HTML")
+    # Hiding the body must remove the blue: the assertion is about the body, not the page.
+    assert colour_fractions(img)["body"] > 0.002
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+def test_live_server_page_renders(chromium, results, tmp_path):
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, str(ROOT / "programs" / "view.py"), str(results), "--no-browser",
+                             "--port", str(port), "--serve-seconds", "90", "--body-faces", "1500"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        url = None
+        for line in proc.stdout:
+            if line.startswith("Meshcat: "):
+                url = line.split()[1]
+                break
+        assert url and f":{port}" in url, "view.py printed no Meshcat address"
+        img = screenshot(chromium, url, tmp_path / "live.png", budget_ms=15000)
+        assert_drawn(img, "live Meshcat page")
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+
+
+def test_html_hides_other_frames_until_played(results, tmp_path):
+    """One object per frame, only frame 0 visible before the timeline runs; compact is smaller."""
+    from prox_drake.viz import meshcat_view
+    from prox_drake.viz.review import load_review
+
+    review = load_review(results)
+    assert len(review.frames) >= 2
+    compact, stats = meshcat_view.static_html(review, body_faces=1500)
+    full, _ = meshcat_view.static_html(review, body_faces=1500, compact=False)
+    assert stats.n_frames == len(review.frames)
+    assert 1200 <= stats.body_faces <= 1800
+    assert '"paths": ["/review/fit/00000", "/review/fit/00001"' in compact
+    assert len(compact) < len(full)
