@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
-from prox_drake.io import ProxDataset, read_openpose_json
+from prox_drake.io import ProxDataset
 from prox_drake.io.ground_truth import read_ground_truth
 from prox_drake.scene import SDFGrid, SceneSurface, load_scene_mesh
 from prox_drake.synth import render as R

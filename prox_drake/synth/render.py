@@ -4,6 +4,10 @@ Everything is rendered in the *pinhole* image frame (the frame ``Camera.project`
 keypoints use); the writers in :mod:`prox_drake.io.images` mirror the images on disk as PROX
 stores them, and the reader mirrors them back.
 
+Speed: cameras never move within a scene, so the scene's per-pixel first hits are cast once
+per camera and cached; each frame casts only the rays inside the body's projected bounding box
+against the body mesh and keeps the nearer hit.
+
 Cameras (PROX / Kinect v2 layout): the device frame D is the IR camera itself (IR.json
 ``view_mtx`` = identity); Color.json ``view_mtx`` = ``[R_CD | p_CD]`` maps D to the colour
 camera C (p_C = R_CD p_D + p_CD).  Depth pixels hold z_D (metres along the IR optical axis).
