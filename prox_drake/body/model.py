@@ -185,8 +185,8 @@ class BodyModel:
                 idx=self._skin_idx[ids], w=self._skin_w[ids], P0=self._template[ids, None, :],
                 basis=basis, name=f"{len(ids)} vertices", ids=ids,
             )
-            if len(self._point_sets) > 16:
-                self._point_sets.clear()
+            if len(self._point_sets) > 256:  # bounded: drop the oldest
+                self._point_sets.pop(next(iter(self._point_sets)))
             self._point_sets[key] = hit
         return hit
 

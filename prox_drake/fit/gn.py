@@ -27,6 +27,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import scipy.sparse as sp
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 
 from prox_drake.fit.blocks import frame_blocks
@@ -137,11 +138,16 @@ def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight
         clo = np.where(np.isfinite(lo), lo - g, -1e20)
         chi = np.where(np.isfinite(hi), hi - g, 1e20)
         # Elastic rows: lo - g <= G dx + s_lo - s_hi <= hi - g with s >= 0 at an l1 price, so the
-        # QP stays feasible when the linearisation cannot satisfy every row; the merit drives s to 0.
-        s = prog.NewContinuousVariables(2 * m, "s")
+        # QP stays feasible when the linearisation cannot satisfy every row; the merit drives s
+        # to 0.  One slack per finite side, assembled sparse (the identity blocks are large).
+        lo_rows, hi_rows = np.flatnonzero(np.isfinite(lo)), np.flatnonzero(np.isfinite(hi))
+        k = len(lo_rows) + len(hi_rows)
+        s = prog.NewContinuousVariables(k, "s")
         prog.AddBoundingBoxConstraint(0.0, 1e20, s)
-        prog.AddLinearCost(np.full(2 * m, elastic_weight), s)
-        A = np.hstack([G, np.eye(m), -np.eye(m)])
+        prog.AddLinearCost(np.full(k, elastic_weight), s)
+        S = sp.csc_matrix((np.concatenate([np.ones(len(lo_rows)), -np.ones(len(hi_rows))]),
+                           (np.concatenate([lo_rows, hi_rows]), np.arange(k))), shape=(m, k))
+        A = sp.hstack([sp.csc_matrix(G), S], format="csc")
         prog.AddLinearConstraint(A, clo, chi, np.concatenate([dx[b.vars], s]))
     result = solver.Solve(prog)
     if not result.is_success():

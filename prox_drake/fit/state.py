@@ -66,12 +66,12 @@ class FitState:
             return x, np.broadcast_to(np.zeros(1), (len(x), 3, self.layout.size))
         key = ("pts", id(points), with_jacobian)
         hit = self._cache.get(key)
-        if hit is None:
+        if hit is None or hit[0] is not points:  # the id of a freed point set can be reused
             need_shape = with_jacobian and self.layout.n_shape_free > 0
             kin = self._kinematics(need_shape)
-            hit = self.model.evaluate(points, self.params, self.layout, with_jacobian, kinematics=kin)
+            hit = (points, self.model.evaluate(points, self.params, self.layout, with_jacobian, kinematics=kin))
             self._cache[key] = hit
-        return hit
+        return hit[1]
 
     def keypoints(self, with_jacobian: bool = True):
         """BODY_25 keypoints (25, 3) [and Jacobian (25, 3, n)]."""
