@@ -228,6 +228,15 @@ def place_camera(scene, query: SceneQuery, targets: np.ndarray, rng) -> np.ndarr
     return best
 
 
+def _in_view(cam, placed, near: float = 1.8, far: float = 4.2) -> bool:
+    """The person's root is ``near``-``far`` m from the camera (horizontally) and >= 90 % of the
+    BODY_25 keypoints project inside the image."""
+    d = np.linalg.norm(placed.out.joints[0, :2] - cam.p_WC[:2])
+    uv, z = cam.project(placed.out.keypoints)
+    inside = (z > 0.3) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) & (uv[:, 1] < cam.height)
+    return bool(near <= d <= far and inside.mean() >= 0.9)
+
+
 # ------------------------------------------------------------------------------- writing
 def _write_frame(cfg: SynthConfig, rec: str, i: int, placed, label: str, cam, renderer, kp_model, model, query, rng):
     name = frame_name(i)
@@ -319,6 +328,22 @@ def _scene_job(cfg: SynthConfig, si: int, kind: str, plan: list, subject0: int) 
     X_WC = place_camera(scene, query, targets, _rng(cfg.seed, si, 1))
     write_cam2world(cfg.out / "cam2world" / f"{scene.name}.json", X_WC)
     cam = R.color_camera(X_WC)
+    # Still frames are independent: redraw those the camera sees badly (too close / far, or
+    # mostly out of the image), so every still person is 1.8-4.2 m away and in view.
+    for ri, (rec, rkind, frames, shape) in enumerate(recs):
+        if rkind != "still":
+            continue
+        rng = _rng(cfg.seed, si, 50 + ri)
+        actions = STILL_ACTIONS[scene.kind]
+        for i, (placed, label) in enumerate(frames):
+            for attempt in range(40):
+                if _in_view(cam, placed):
+                    break
+                action = actions[(i + attempt) % len(actions)] if attempt < 30 else "stand"
+                got = _still(pl, scene, action, shape, rng)
+                if got is not None:
+                    placed, label = got
+            frames[i] = (placed, label)
     renderer = R.Renderer(scene.mesh, scene.face_colors, query.rays)
     scenes = {scene.name: {"kind": kind, "faces": int(len(scene.mesh.faces)), "sdf_dim": cfg.sdf_dim,
                            "camera_height": round(float(X_WC[2, 3]), 3)}}
