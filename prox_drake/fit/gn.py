@@ -33,6 +33,8 @@ from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from prox_drake.fit.blocks import frame_blocks
 from prox_drake.fit.program import SolveReport
 
+DENSE_LIMIT = 400  # up to this many variables the step QP gets one dense Hessian
+
 
 def _eval_costs(blocks, x, with_jacobian=True):
     out, f, per_term = [], 0.0, {}
@@ -123,13 +125,26 @@ def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight
     """Solve the step QP as a Drake MathematicalProgram; None if the QP failed."""
     prog = MathematicalProgram()
     dx = prog.NewContinuousVariables(n, "dx")
-    for b, r, J in costs:
-        if len(r):
-            prog.AddQuadraticCost(2.0 * J.T @ J, 2.0 * J.T @ r, dx[b.vars], is_convex=True)
     floor = 1e-6 * max(diag.max(initial=1.0), 1.0)
-    for g in groups:  # Marquardt damping, one diagonal block per group
-        d = np.maximum(diag[g], floor)
-        prog.AddQuadraticCost(np.diag(2.0 * lam * d), np.zeros(len(g)), dx[g], is_convex=True)
+    if n <= DENSE_LIMIT:
+        # One frame: sum the blocks into one dense Hessian (a Drake binding costs ~2-30 ms to
+        # add, so one binding per block per iteration dominated the per-frame time).
+        H = np.zeros((n, n))
+        q = np.zeros(n)
+        for b, r, J in costs:
+            if len(r):
+                H[np.ix_(b.vars, b.vars)] += 2.0 * J.T @ J
+                np.add.at(q, b.vars, 2.0 * J.T @ r)
+        for g in groups:
+            H[g, g] += 2.0 * lam * np.maximum(diag[g], floor)
+        prog.AddQuadraticCost(H, q, dx, is_convex=True)
+    else:
+        for b, r, J in costs:
+            if len(r):
+                prog.AddQuadraticCost(2.0 * J.T @ J, 2.0 * J.T @ r, dx[b.vars], is_convex=True)
+        for g in groups:  # Marquardt damping, one diagonal block per group
+            d = np.maximum(diag[g], floor)
+            prog.AddQuadraticCost(np.diag(2.0 * lam * d), np.zeros(len(g)), dx[g], is_convex=True)
     prog.AddBoundingBoxConstraint(np.where(np.isfinite(dlo), dlo, -1e20), np.where(np.isfinite(dhi), dhi, 1e20), dx)
     for b, g, G, lo, hi in cons:
         if len(g) == 0:
