@@ -159,7 +159,8 @@ def run_batch(spec: BatchSpec, tasks: list[Task], executor, retries: int = 2, pr
             if outcome.ok:
                 rec = outcome.result
                 fields.update(finished=now(), worker=rec.get("worker"), seconds=rec.get("seconds"),
-                              fitted=rec.get("fitted", []), already_done=rec.get("already_done", []))
+                              fitted=rec.get("fitted", []), already_done=rec.get("already_done", []),
+                              frame_seconds=rec.get("frame_seconds", {}))
                 summary.frames_fitted += len(rec.get("fitted", []))
                 missing = task.todo(out)
                 if rec.get("frame_errors"):
