@@ -1,5 +1,5 @@
-"""Kill a batch run mid-way (SIGKILL to the driver and its workers, as a crash or a preempted
-node would) and rerun it: every frame ends with exactly one complete result, nothing temporary is
+"""Kill a batch run mid-way (SIGKILL to the driver, as a crash would; its workers follow) and
+rerun it: every frame ends with exactly one complete result, nothing temporary is
 left behind, and work finished before the kill is not recomputed."""
 
 from __future__ import annotations
@@ -43,6 +43,14 @@ def _manifest(out: Path) -> dict:
         return {}
 
 
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state not in ("Z", "X")  # a zombie has exited
+
+
 def _stamp(path: Path) -> tuple[int, float]:
     return path.stat().st_mtime_ns, read_frame_result(path).time
 
@@ -61,9 +69,17 @@ def test_kill_mid_batch_then_resume(dataset, tmp_path):
             assert time.monotonic() < deadline, "no task finished in time"
             time.sleep(0.1)
     finally:
-        os.killpg(proc.pid, signal.SIGKILL)  # the driver and its worker processes at once
+        os.kill(proc.pid, signal.SIGKILL)  # the driver only, as a crash would
         proc.wait()
     before = _manifest(out)
+    # Its orphaned worker notices and exits instead of fitting on next to the rerun.
+    worker_pid = int(next(r for r in before["tasks"].values() if r["status"] == "done")["worker"].split(":")[1])
+    deadline = time.monotonic() + 10
+    while _alive(worker_pid):
+        if time.monotonic() > deadline:
+            os.killpg(proc.pid, signal.SIGKILL)
+            pytest.fail("the worker outlived the killed driver")
+        time.sleep(0.1)
     finished = [tid for tid, r in before["tasks"].items() if r["status"] == "done"]
     assert 1 <= len(finished) < len(before["tasks"])  # killed mid-batch
     # Frames with results at the kill (finished tasks, maybe a frame of the running one).

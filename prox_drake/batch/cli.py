@@ -71,7 +71,11 @@ def main(argv=None) -> int:
     except (InputError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    executor = make_executor(args.executor, workers=args.workers, address=args.address)
+    try:
+        executor = make_executor(args.executor, workers=args.workers, address=args.address)
+    except Exception as exc:  # Ray raises ConnectionError, RuntimeError, ... for a bad address
+        print(f"error: cannot start the {args.executor} executor: {exc}", file=sys.stderr)
+        return 2
     try:
         summary = run_batch(spec, tasks, executor, retries=args.retries, progress=not args.quiet,
                             header={"argv": list(sys.argv if argv is None else argv), "chunk_size": args.chunk_size})

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import threading
+import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -59,6 +61,22 @@ def _describe(exc: BaseException) -> tuple[str, str]:
     return f"{type(exc).__name__}: {message}" if message else type(exc).__name__, text[-4000:]
 
 
+def _exit_with_parent(parent_pid: int, period: float = 0.5) -> None:
+    """Pool initializer: end this worker soon after the driver dies (even by SIGKILL).
+
+    Without it an orphaned worker would go on fitting its task next to a restarted driver's
+    workers.  Dying mid-write is harmless: the write is atomic, and the next run removes the
+    temporary file.
+    """
+
+    def watch():
+        while os.getppid() == parent_pid:
+            time.sleep(period)
+        os._exit(70)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 class LocalExecutor:
     """A process pool on this machine (``spawn`` processes, so workers start clean).
 
@@ -91,7 +109,8 @@ class LocalExecutor:
         for k in THREAD_VARS:
             os.environ.setdefault(k, str(self.threads))
         try:
-            pool = ProcessPoolExecutor(self.workers, mp_context=self._context)
+            pool = ProcessPoolExecutor(self.workers, mp_context=self._context, initializer=_exit_with_parent,
+                                       initargs=(os.getpid(),))
             # Start the processes now, while the environment holds the limits.
             for f in [pool.submit(os.getpid) for _ in range(self.workers)]:
                 f.result()
