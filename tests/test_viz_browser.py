@@ -61,7 +61,7 @@ def screenshot(chromium: str, url: str, png: Path, budget_ms: int = 10000) -> np
         profile = png.parent / f"profile_{png.stem}_{len(extra)}"
         cmd = [chromium, *FLAGS, *extra, f"--user-data-dir={profile}", f"--virtual-time-budget={budget_ms}",
                f"--screenshot={png}", url]
-        subprocess.run(cmd, capture_output=True, timeout=120)
+        subprocess.run(cmd, capture_output=True, timeout=90)
         shutil.rmtree(profile, ignore_errors=True)
         img = cv2.imread(str(png))
         if img is not None and colour_fractions(img)["body"] > 0.001:
@@ -139,3 +139,34 @@ def test_html_hides_other_frames_until_played(results, tmp_path):
     assert 1200 <= stats.body_faces <= 1800
     assert '"paths": ["/review/fit/00000", "/review/fit/00001"' in compact
     assert len(compact) < len(full)
+
+
+def _blue_centroid(img: np.ndarray) -> tuple[float, int]:
+    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV).astype(int)
+    m = (hsv[..., 1] > 60) & (hsv[..., 2] > 60) & (hsv[..., 0] >= 98) & (hsv[..., 0] <= 116)
+    xs = np.nonzero(m)[1]
+    return (float(xs.mean()) if len(xs) else float("nan")), int(m.sum())
+
+
+def test_static_html_timeline_seeks_frames(chromium, results, tmp_path):
+    """Seeking the viewer's animator (as the time scrubber does) shows the chosen frame's body."""
+    from prox_drake.viz import meshcat_view
+    from prox_drake.viz.samples import long_review
+
+    review = long_review(results, n_frames=3, step=0.6)  # frames 0.6 m apart along the camera's x
+    html, _ = meshcat_view.static_html(review, body_faces=1500)
+    xs = []
+    for k in (0, 2):
+        # Virtual time does not run the animation clock, so seek explicitly -- right after the
+        # viewer loads the animation (a timer-based seek made headless Chromium hang at random).
+        js = ("<script>(function () { const a = viewer.animator, load = a.load.bind(a);"
+              " a.load = function (clips, options) { load(clips, options); a.pause();"
+              f" a.seek({k} / 30.0 + 0.001); viewer.set_dirty(); }}; }})();</script>")
+        i = html.rfind("</body>")
+        html_k = html[:i] + js + html[i:]
+        page = tmp_path / f"seek{k}.html"
+        page.write_text(html_k)
+        x, n = _blue_centroid(screenshot(chromium, page.as_uri(), tmp_path / f"seek{k}.png"))
+        assert n > 500, f"frame {k}: no body drawn"
+        xs.append(x)
+    assert abs(xs[1] - xs[0]) > 50, f"the body did not move between frames 0 and 2 (centroids {xs})"

@@ -240,7 +240,10 @@ def publish_review(meshcat: Meshcat, review: Review, body_faces: int = 2500, sce
         meshcat.SetProperty(path, "visible", path.endswith("/00000"))
     if n > 1:
         anim = MeshcatAnimation(frames_per_second=fps)
-        anim.set_autoplay(False)
+        # Autoplay (once, then back to frame 0): the viewer activates the clips only when they play,
+        # and the time scrubber moves only active clips, so without it scrubbing would do nothing
+        # until the user pressed "play".
+        anim.set_autoplay(True)
         for path in groups:
             i = int(path.rsplit("/", 1)[1])
             if i > 0:
@@ -273,6 +276,9 @@ def static_html(review: Review, compact: bool = True, **kwargs) -> tuple[str, Vi
     sink = CompactBodies() if compact else None
     stats = publish_review(meshcat, review, body_sink=sink, **kwargs)
     html = meshcat.StaticHtml()
+    # Shut the throwaway server down now: a Meshcat server left listening on localhost made
+    # headless Chromium hang on the static page (measured), and it holds a port.
+    del meshcat
     if sink is not None:
         html = sink.inject(html)
     return html, stats
