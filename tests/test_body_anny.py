@@ -147,6 +147,17 @@ def test_keypoints_are_the_regressor_applied_to_vertices(model):
     np.testing.assert_allclose(model.regressor.sum(axis=1), 1.0, atol=1e-6)
 
 
+def test_hand_presets_match_body_models(model, reference):
+    for preset in ("flat", "rest"):
+        p = model.rest_params(hand_preset=preset)
+        ref = reference.get_rest_pose(hands=preset)
+        args = _to_body_models(p)
+        np.testing.assert_allclose(args["hand_pose"], ref["hand_pose"], atol=1e-6)
+        assert np.abs(model.forward(p).vertices - reference.forward_vertices(**args)).max() < 1e-5
+    with pytest.raises(ValueError, match="unknown hand preset"):
+        model.rest_params(hand_preset="fist")
+
+
 def test_rest_keypoints_are_plausible(model):
     kp = model.forward(model.rest_params()).keypoints
     k = {n: kp[i] for i, n in enumerate(BODY25_NAMES)}

@@ -279,6 +279,17 @@ class AnnyModel(BodyModel):
         rest = lbs.RestFrames(R=R, h=heads.astype(float), c=np.zeros(3), dR=dR, dh=dheads, dc=np.zeros((6, 3)))
         return Identity(shape=shape.copy(), coeffs=C, dcoeffs=dC, rest=rest)
 
+    def rest_params(self, shape: np.ndarray | None = None, hand_preset: str | None = None):
+        """Rest pose with the default or given shape; fingers at a named hand preset
+        (``"flat"``, ``"rest"``: body-models' presets) or at identity (None)."""
+        p = super().rest_params(shape)
+        if hand_preset is not None:
+            if hand_preset not in self.hand_presets:
+                raise ValueError(f"unknown hand preset {hand_preset!r}; choose from {sorted(self.hand_presets)}")
+            hand = self.hand_presets[hand_preset]  # (38, 3): left hand joints 55-73, right 81-99
+            p.pose[55:74], p.pose[81:100] = hand[:19], hand[19:]
+        return p
+
     def keypoint_points(self) -> lbs.PointSet:
         """BODY_25 keypoints as virtual vertices (exactly ``regressor @ vertices``)."""
         if self._keypoints is None:
