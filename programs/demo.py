@@ -1,7 +1,20 @@
-"""The main job on the embedded default: ANNY posed, written as a mesh, with timings.
+"""The main job on the embedded default: synthesise, fit, evaluate and review one recording.
 
-``make demo`` runs this.  (Later layers extend it into the full demo: synthetic recording,
-fit in ``prox`` mode, evaluation and the HTML review.)
+``make demo`` runs this.  On a fresh machine, with nothing downloaded:
+
+1. a small synthetic PROX-layout recording (one living room, a few frames, ground truth);
+2. per-frame fits in ``prox`` mode with the Gauss-Newton SQP solver (``--solver gn``);
+3. the evaluation against the ground truth (PJE, V2V, penetration, contact, ...);
+4. the review: a self-contained HTML (open it in any browser; no server) and 2D overlays.
+
+Everything goes to ``--out`` (default ``demo_out/``)::
+
+    demo_out/dataset/                 the synthetic recording (PROX layout + ground_truth/)
+    demo_out/results/<rec>/...        fits (PROX results layout)
+    demo_out/evaluation.json          metrics; the table is printed
+    demo_out/review.html              3D review: scene, bodies (fit blue, ground truth teal),
+                                      camera, keypoint rays, timeline
+    demo_out/overlays/*.png, overlay.mp4   the fit drawn over the camera images
 """
 
 from __future__ import annotations
@@ -11,45 +24,70 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-import trimesh
-
-from prox_drake.body import FitLayout, default_layout_spec, load_body_model
-from prox_drake.paths import atomic_open
+from prox_drake.paths import atomic_write_json
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog="\n".join(__doc__.splitlines()[1:]))
     parser.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default: demo_out)")
+    parser.add_argument("--frames", type=int, default=3, help="frames in the synthetic recording (default 3)")
+    parser.add_argument("--seed", type=int, default=5)
+    parser.add_argument("--solver", default="gn", help="fit solver (default gn)")
     args = parser.parse_args(argv)
+
+    from prox_drake.body import load_body_model
+    from prox_drake.eval.evaluation import evaluate, markdown_table
+    from prox_drake.fit.config import FitConfig, SolverConfig
+    from prox_drake.fit.run import fit_recording
+    from prox_drake.io import ProxDataset
+    from prox_drake.synth.generate import SynthConfig, generate
+    from prox_drake.viz.meshcat_view import static_html
+    from prox_drake.viz.overlay import write_overlays
+    from prox_drake.viz.review import load_review
+
+    out = args.out
+    t_all = time.perf_counter()
+    steps: list[tuple[str, float]] = []
+
+    def step(name: str, t0: float) -> None:
+        steps.append((name, time.perf_counter() - t0))
+        print(f"[{steps[-1][1]:5.1f} s] {name}", flush=True)
+
+    t0 = time.perf_counter()
+    ds_dir = out / "dataset"
+    # The quick generator settings (one scene, small SDF) with larger images for readable overlays.
+    generate(SynthConfig.quick(ds_dir, args.seed, frames=args.frames, image_scale=0.25, progress=False))
+    dataset = ProxDataset(ds_dir)
+    rec = dataset.recordings()[0]
+    step(f"synthetic recording {rec}: {len(dataset.frames(rec))} frames -> {ds_dir}", t0)
 
     t0 = time.perf_counter()
     model = load_body_model("anny")
-    t_load = time.perf_counter() - t0
-    params = model.rest_params()
-    # A seated pose: hips flexed (-X), knees flexed (+X), arms resting forward.
-    for side in ("L", "R"):
-        params.pose[model.joint_index(f"upperleg01.{side}"), 0] = -1.5
-        params.pose[model.joint_index(f"lowerleg01.{side}"), 0] = 1.5
-        params.pose[model.joint_index(f"upperarm01.{side}"), 0] = 0.5
-        params.pose[model.joint_index(f"lowerarm01.{side}"), 0] = 0.8
-    params.translation = np.array([0.0, 0.0, 1.0])
-    t0 = time.perf_counter()
-    out = model.forward(params)
-    t_forward = time.perf_counter() - t0
-    layout = FitLayout(model, default_layout_spec(model))
-    t0 = time.perf_counter()
-    model.evaluate(model.keypoint_points(), params, layout, with_jacobian=True)
-    t_kp = time.perf_counter() - t0
+    config = FitConfig(mode="prox", solver=SolverConfig(name=args.solver))
+    results = out / "results"
+    summary = fit_recording(dataset, rec, model, config, results, overwrite=True, progress=False)
+    step(f"fit (prox, {args.solver}): {summary.line()}", t0)
 
-    mesh = trimesh.Trimesh(out.vertices, model.faces, process=False)
-    path = args.out / "anny_seated.ply"
-    with atomic_open(path, "wb") as fh:
-        fh.write(mesh.export(file_type="ply"))
-    print(f"ANNY: {model.n_vertices} vertices, {model.n_joints} joints, {model.n_shape} shape values")
-    print(f"load {t_load * 1e3:.0f} ms | forward (all vertices) {t_forward * 1e3:.1f} ms | "
-          f"BODY_25 + Jacobian ({layout.size} vars) {t_kp * 1e3:.1f} ms")
-    print(f"wrote {path}")
+    t0 = time.perf_counter()
+    report = evaluate(ds_dir, {f"prox-{args.solver}": results})
+    atomic_write_json(out / "evaluation.json", report)
+    step(f"evaluation -> {out / 'evaluation.json'}", t0)
+    print(markdown_table(report))
+
+    t0 = time.perf_counter()
+    review = load_review(results / rec, gt=True)
+    html, stats = static_html(review)
+    (out / "review.html").write_text(html)
+    written = write_overlays(review, out / "overlays")
+    step(f"review -> {out / 'review.html'} ({len(html.encode()) / 1e6:.1f} MB, {stats.n_frames} frames; "
+         f"penetrating frames {stats.penetrating_frames}, frames with contact {stats.contact_frames}); "
+         f"overlays -> {out / 'overlays'} ({len(written['png'])} PNGs, video {written['video']})", t0)
+
+    print(f"\ndone in {time.perf_counter() - t_all:.0f} s.  Open {out / 'review.html'} in a browser "
+          f"(blue: fit, teal: ground truth, red: inside the scene, green: in contact); "
+          f"live view: python programs/view.py {results / rec} --gt")
     return 0
 
 
