@@ -15,6 +15,7 @@ Everything goes to ``--out`` (default ``demo_out/``)::
     demo_out/review.html              3D review: scene, bodies (fit blue, ground truth teal),
                                       camera, keypoint rays, timeline
     demo_out/overlays/*.png, overlay.mp4   the fit drawn over the camera images
+    demo_out/review.png               a screenshot of review.html (if Chromium is installed)
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog="\n".join(__doc__.splitlines()[1:]))
     parser.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default: demo_out)")
-    parser.add_argument("--frames", type=int, default=3, help="frames in the synthetic recording (default 3)")
+    parser.add_argument("--frames", type=int, default=4, help="frames in the synthetic recording (default 4)")
     parser.add_argument("--seed", type=int, default=5)
     parser.add_argument("--solver", default="gn", help="fit solver (default gn)")
     args = parser.parse_args(argv)
@@ -43,6 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     from prox_drake.fit.run import fit_recording
     from prox_drake.io import ProxDataset
     from prox_drake.synth.generate import SynthConfig, generate
+    from prox_drake.viz.browser import screenshot
     from prox_drake.viz.meshcat_view import static_html
     from prox_drake.viz.overlay import write_overlays
     from prox_drake.viz.review import load_review
@@ -84,6 +86,11 @@ def main(argv: list[str] | None = None) -> int:
     step(f"review -> {out / 'review.html'} ({len(html.encode()) / 1e6:.1f} MB, {stats.n_frames} frames; "
          f"penetrating frames {stats.penetrating_frames}, frames with contact {stats.contact_frames}); "
          f"overlays -> {out / 'overlays'} ({len(written['png'])} PNGs, video {written['video']})", t0)
+
+    t0 = time.perf_counter()
+    shot = screenshot(out / "review.html", out / "review.png")
+    if shot is not None:
+        step(f"screenshot -> {shot}", t0)
 
     print(f"\ndone in {time.perf_counter() - t_all:.0f} s.  Open {out / 'review.html'} in a browser "
           f"(blue: fit, teal: ground truth, red: inside the scene, green: in contact); "

@@ -129,7 +129,7 @@ def viewer_eye(camera, target: np.ndarray, scan: trimesh.Trimesh | None) -> np.n
     norm = np.linalg.norm(forward)
     forward = forward / norm if norm > 1e-6 else np.zeros(3)
     up = np.array([0.0, 0.0, 0.1])
-    candidates = [camera.p_WC - t * forward + up for t in (1.0, 0.7, 0.45, 0.25, 0.1)]
+    candidates = [camera.p_WC - t * forward + up for t in (0.5, 0.3, 0.15, 0.0)]
     if scan is None:
         return candidates[0]
     starts, ends = [], []
@@ -154,7 +154,7 @@ def viewer_eye(camera, target: np.ndarray, scan: trimesh.Trimesh | None) -> np.n
 
 
 def publish_review(meshcat: Meshcat, review: Review, body_faces: int = 2500, scene_faces: int = 30000,
-                   rays: bool = True, fps: float = 30.0, frustum_depth: float = 0.5,
+                   rays: bool = True, fps: float = 30.0, frustum_depth: float = 0.3,
                    set_camera: bool = True, body_sink=None) -> ViewStats:
     """Draw a :class:`Review` into ``meshcat`` (replacing ``/review``) and set its animation.
 
