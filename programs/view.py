@@ -11,7 +11,7 @@ Usage::
 The live view prints its address and serves until Ctrl-C (or ``--serve-seconds``).  The
 timeline (Animation panel) scrubs and plays the frames.  Red: body vertices inside the scene
 (sdf < -1 cm); green: contact vertices in contact (|sdf| < 2 cm); blue: the fit; teal: the
-ground truth (--gt); orange: the --compare method.
+ground truth (--gt); purple: the --compare method.
 """
 
 from __future__ import annotations

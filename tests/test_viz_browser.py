@@ -170,3 +170,40 @@ def test_static_html_timeline_seeks_frames(chromium, results, tmp_path):
         assert n > 500, f"frame {k}: no body drawn"
         xs.append(x)
     assert abs(xs[1] - xs[0]) > 50, f"the body did not move between frames 0 and 2 (centroids {xs})"
+
+
+def test_compare_and_ground_truth_drawn_side_by_side(chromium, results, tmp_path):
+    """--gt and --compare add their own bodies (teal, purple) next to the fit."""
+    from prox_drake.viz.samples import results_from_ground_truth
+
+    ds = Path(__import__("json").loads((results / "config.json").read_text())["dataset"])
+    other = tmp_path / "other"
+    results_from_ground_truth(ds, other, results.name, offset=(0.0, 0.0, 0.0))
+    # Shift the "other method" sideways so it does not hide behind the fit.
+    from prox_drake.io import FrameResult, read_frame_result, result_frames, write_frame_result
+    for frame in result_frames(other, results.name):
+        r = read_frame_result(other, results.name, frame)
+        shifted = FrameResult(vertices=r.vertices + [0.0, 0.0, 0.9], joints=r.joints, keypoints=r.keypoints + [0, 0, 0.9],
+                              model=r.model, faces=r.faces)
+        write_frame_result(other, results.name, frame, shifted, overwrite=True)
+    html = tmp_path / "cmp.html"
+    r = subprocess.run([sys.executable, str(ROOT / "programs" / "view.py"), str(results), "--gt", "--compare", str(other),
+                        "--html", str(html), "--body-faces", "1500"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    text = html.read_text()
+    assert '"kind": "gt"' in text and '"kind": "compare"' in text
+    img = screenshot(chromium, html.as_uri(), tmp_path / "cmp.png")
+    assert colour_fractions(img)["scene"] > 0.05
+    # Here the fit *is* the ground truth, so the translucent teal ground truth covers it.
+    hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV).astype(int)
+    lit = (hsv[..., 1] > 60) & (hsv[..., 2] > 60)
+    teal = lit & (hsv[..., 0] >= 80) & (hsv[..., 0] <= 97)  # COLORS["gt"] (0.10, 0.80, 0.75): ~177 deg
+    purple = lit & (hsv[..., 0] >= 130) & (hsv[..., 0] <= 150)  # COLORS["compare"] (0.6, 0.15, 0.95): ~274 deg
+    assert teal.sum() > 300, "the ground truth (teal) is not drawn"
+    assert purple.sum() > 300, "the --compare body (purple) is not drawn"
+
+
+def test_view_cli_reports_bad_folders(tmp_path):
+    r = subprocess.run([sys.executable, str(ROOT / "programs" / "view.py"), str(tmp_path / "missing"), "--html",
+                        str(tmp_path / "x.html")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "view:" in r.stderr and len(r.stderr.strip().splitlines()) == 1

@@ -6,7 +6,7 @@ Scene tree (all in W, metres; Meshcat is z-up like the PROX scans)::
     /review/camera             the colour camera's frustum (lines, ``frustum_depth`` m deep)
     /review/fit/<i>            fitted body of frame i (decimated), per-vertex colours
     /review/gt/<i>             ground truth (``--gt``), teal
-    /review/compare/<i>        a second method (``--compare``), orange, per-vertex colours
+    /review/compare/<i>        a second method (``--compare``), purple, per-vertex colours
     /review/keypoints/<i>      rays camera centre -> detected 2D keypoint (yellow), extended
                                to the fitted keypoint's distance, and the offset from the ray's
                                end to the fitted 3D keypoint (magenta)

@@ -32,7 +32,7 @@ FREE, CONTACT, PENETRATING = 0, 1, 2
 COLORS = {
     "fit": (0.15, 0.40, 1.00),  # saturated blue
     "gt": (0.10, 0.80, 0.75),  # teal
-    "compare": (1.00, 0.55, 0.05),  # orange
+    "compare": (0.60, 0.15, 0.95),  # purple
     "scene": (0.86, 0.72, 0.45),  # sand
     "penetrating": (1.00, 0.05, 0.05),  # red
     "contact": (0.10, 0.95, 0.20),  # green
