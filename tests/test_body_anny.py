@@ -71,16 +71,6 @@ def test_phenotype_coefficients_match_body_models(model, reference):
         assert np.abs(ours - ref).max() < 1e-6
 
 
-def _fd_jacobian(fn, x0, eps):
-    cols = []
-    for i in range(len(x0)):
-        xp, xm = x0.copy(), x0.copy()
-        xp[i] += eps[i]
-        xm[i] -= eps[i]
-        cols.append((fn(xp) - fn(xm)) / (2 * eps[i]))
-    return np.stack(cols, axis=-1)
-
-
 def _check(J, fd, tol=1e-5):
     err = np.abs(J - fd).max(axis=tuple(range(J.ndim - 1)))
     scale = np.maximum(np.abs(fd).max(axis=tuple(range(J.ndim - 1))), 1e-3)
@@ -107,21 +97,19 @@ def fd_point(model, full_layout):
 
 
 @pytest.mark.parametrize("which", ["vertices", "keypoints"])
-def test_point_jacobians_match_finite_differences(model, full_layout, fd_point, which):
+def test_point_jacobians_match_finite_differences(model, full_layout, fd_point, which, fd):
     base, x0, eps = fd_point
     rng = np.random.default_rng(3)
     pts = model.vertex_points(rng.choice(model.n_vertices, 200, replace=False)) if which == "vertices" \
         else model.keypoint_points()
     _, J = model.evaluate(pts, full_layout.unpack(x0, base), full_layout, with_jacobian=True)
-    fd = _fd_jacobian(lambda x: model.evaluate(pts, full_layout.unpack(x, base)), x0, eps)
-    _check(J, fd)
+    _check(J, fd(lambda x: model.evaluate(pts, full_layout.unpack(x, base)), x0, eps))
 
 
-def test_joint_jacobians_match_finite_differences(model, full_layout, fd_point):
+def test_joint_jacobians_match_finite_differences(model, full_layout, fd_point, fd):
     base, x0, eps = fd_point
     _, J = model.joints_jacobian(full_layout.unpack(x0, base), full_layout)
-    fd = _fd_jacobian(lambda x: model.forward(full_layout.unpack(x, base), vertex_ids=[0]).joints, x0, eps)
-    _check(J, fd)
+    _check(J, fd(lambda x: model.forward(full_layout.unpack(x, base), vertex_ids=[0]).joints, x0, eps))
 
 
 def test_shape_derivative_at_kink_is_right_derivative(model):

@@ -12,6 +12,7 @@ from prox_drake.fit import terms as T
 from prox_drake.fit.losses import gmof_scalar, gmof_vector
 from prox_drake.fit.state import FitState
 from prox_drake.scene import SDFGrid
+from tests.conftest import central_differences
 
 
 @pytest.fixture(scope="module")
@@ -34,13 +35,8 @@ def setup():
 
 
 def _fd(fn, x0, eps):
-    cols = []
-    for i in range(len(x0)):
-        xp, xm = x0.copy(), x0.copy()
-        xp[i] += eps[i]
-        xm[i] -= eps[i]
-        cols.append((fn(xp) - fn(xm)) / (2 * eps[i]))
-    return np.stack(cols, axis=1)
+    """Central differences with the variable axis second (residual rows first)."""
+    return central_differences(fn, x0, eps)
 
 
 def _eps(layout):

@@ -249,12 +249,16 @@ class BodyModel:
         dP = np.swapaxes(ident.rest.dh[ids], 1, 2)[:, None] if need_shape else None
         return x, self._jacobian(kin, pts, pts.P0, dP, contrib, params, layout)
 
+    def _pose_jacobian(self, kin, points, contrib, params, active) -> np.ndarray:
+        """(N, 3, A, 3) pose block; backends with pose-dependent rest shapes add to it."""
+        return lbs.pose_jacobian(kin, points, contrib, params.full_pose(), active, self.subtree)
+
     def _jacobian(self, kin, points, P, dP, contrib, params, layout) -> np.ndarray:
         N = points.n
         J = np.zeros((N, 3, layout.size))
         active = layout.active_joints
         if len(active):
-            Jp = lbs.pose_jacobian(kin, points, contrib, params.full_pose(), active, self.subtree)
+            Jp = self._pose_jacobian(kin, points, contrib, params, active)
             J[:, :, layout.pose_slice] = Jp.reshape(N, 3, -1)[:, :, layout.pose_component_index]
         if layout.translation_free:
             J[:, :, layout.translation_slice] = points.w.sum(axis=1)[:, None, None] * np.eye(3)[None]

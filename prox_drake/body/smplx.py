@@ -686,19 +686,9 @@ class SmplxModel(BodyModel):
         return x, self._jacobian(kin, points, P, dP, contrib, params, layout)
 
     # ----------------------------------------------------------------- Jacobians
-    def _jacobian(self, kin, points, P, dP, contrib, params, layout) -> np.ndarray:
-        N = points.n
-        J = np.zeros((N, 3, layout.size))
-        active = layout.active_joints
-        if len(active):
-            Jp = self.pose_jacobian(kin, points, contrib, self.effective_pose(params), active)
-            J[:, :, layout.pose_slice] = Jp.reshape(N, 3, -1)[:, :, layout.pose_component_index]
-        if layout.translation_free:
-            J[:, :, layout.translation_slice] = points.w.sum(axis=1)[:, None, None] * np.eye(3)[None]
-        if layout.n_shape_free:
-            Js = lbs.shape_jacobian(kin, points, P, dP)
-            J[:, :, layout.shape_slice] = Js[:, :, layout.shape_free]
-        return J
+    def _pose_jacobian(self, kin, points, contrib, params, active) -> np.ndarray:
+        # The shared assembly in BodyModel._jacobian; the pose block adds the correctives.
+        return self.pose_jacobian(kin, points, contrib, self.effective_pose(params), active)
 
     def pose_jacobian(self, kin, points, contrib, pose: np.ndarray, active: np.ndarray) -> np.ndarray:
         """d x_n / d theta_a (N, 3, A, 3): the LBS term plus the pose-corrective term.

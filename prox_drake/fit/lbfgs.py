@@ -12,7 +12,8 @@ import time
 import numpy as np
 from scipy.optimize import minimize
 
-from prox_drake.fit.program import SolveReport, _XView
+from prox_drake.fit.blocks import _XView
+from prox_drake.fit.program import SolveReport
 from prox_drake.fit.state import FitState
 
 
@@ -20,7 +21,7 @@ def total_cost(state: FitState, costs, x: np.ndarray):
     """Sum of the cost terms at x, its gradient (n,), and the cost per term."""
     n = state.layout.size
     state.at(x)
-    view = _XView(n)
+    view = _XView(np.zeros(n))
     view.x[:] = x
     f, grad, per_term = 0.0, np.zeros(n), {}
     for term in costs:

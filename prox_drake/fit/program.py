@@ -25,15 +25,9 @@ from pydrake.solvers import (
     SolverOptions,
 )
 
+from prox_drake.fit.blocks import _XView
 from prox_drake.fit.state import FitState
 from prox_drake.fit.terms import Term
-
-
-class _XView:
-    """What a term that never poses the body sees: just its variables, at full-x positions."""
-
-    def __init__(self, n: int):
-        self.x = np.zeros(n)
 
 
 def _split(z):
@@ -104,7 +98,7 @@ def _uses_body(term: Term, layout) -> bool:
 
 def _cost_function(term: Term, state: FitState, vars_: np.ndarray):
     body = _uses_body(term, state.layout)
-    view = _XView(state.layout.size)
+    view = _XView(np.zeros(state.layout.size))
 
     def f(z):
         v, seed = _split(z)
@@ -192,7 +186,7 @@ def solve(program: Program, x0: np.ndarray, solver: str = "snopt", options: dict
         if _uses_body(term, state.layout):
             cost_terms[term.name] = term.cost(state)[0]
         else:
-            view = _XView(state.layout.size)
+            view = _XView(np.zeros(state.layout.size))
             view.x[:] = x
             cost_terms[term.name] = term.cost(view)[0]
     max_violation, violated = _violations(program, x, feasibility)
