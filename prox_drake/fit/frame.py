@@ -215,10 +215,9 @@ def _lying_head_direction(kp, cam: Camera, depth: float, up: np.ndarray, max_til
 # ----------------------------------------------------------------------------- terms per stage
 def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: FitConfig, ctx: dict):
     costs, constraints, linear = [], [], []
-    weights = T.prox_joint_weights(config.ignored_keypoints,
-                                   only=T.TORSO_KEYPOINTS if stage.keypoints == "torso" else None)
-    if stage.keypoints == "torso":
-        weights = T.prox_joint_weights((), only=T.TORSO_KEYPOINTS)
+    # The camera stage uses the torso alone (hips included, as PROX's init_joints_idxs).
+    weights = (T.prox_joint_weights((), only=T.TORSO_KEYPOINTS) if stage.keypoints == "torso"
+               else T.prox_joint_weights(config.ignored_keypoints))
     costs.append(T.KeypointReprojection(data.camera, data.keypoints, weights, sigma=config.keypoint_sigma,
                                         weight=stage.data_weight))
     if stage.free_body and stage.pose_prior > 0:
