@@ -56,15 +56,21 @@ def results(tmp_path_factory) -> Path:
 
 
 def screenshot(chromium: str, url: str, png: Path, budget_ms: int = 10000) -> np.ndarray:
-    """Screenshot ``url``; retry with SwiftShader if the first image shows no body."""
-    for extra in ([], ["--use-angle=swiftshader", "--enable-unsafe-swiftshader"]):
-        profile = png.parent / f"profile_{png.stem}_{len(extra)}"
+    """Screenshot ``url``; try again (then with SwiftShader) if the image shows no body or Chromium
+    hung (it rarely does under virtual time; a hung run is killed after 60 s)."""
+    img = None
+    for attempt, extra in enumerate(([], [], ["--use-angle=swiftshader", "--enable-unsafe-swiftshader"])):
+        profile = png.parent / f"profile_{png.stem}_{attempt}"
         cmd = [chromium, *FLAGS, *extra, f"--user-data-dir={profile}", f"--virtual-time-budget={budget_ms}",
                f"--screenshot={png}", url]
-        subprocess.run(cmd, capture_output=True, timeout=90)
-        shutil.rmtree(profile, ignore_errors=True)
+        try:
+            subprocess.run(cmd, capture_output=True, timeout=60)
+        except subprocess.TimeoutExpired:
+            continue
+        finally:
+            shutil.rmtree(profile, ignore_errors=True)
         img = cv2.imread(str(png))
-        if img is not None and colour_fractions(img)["body"] > 0.001:
+        if img is not None and colour_fractions(img)["scene"] > 0.01:
             return img
     assert img is not None, f"chromium wrote no screenshot for {url}"
     return img

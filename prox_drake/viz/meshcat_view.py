@@ -155,7 +155,7 @@ def viewer_eye(camera, target: np.ndarray, scan: trimesh.Trimesh | None) -> np.n
 
 def publish_review(meshcat: Meshcat, review: Review, body_faces: int = 2500, scene_faces: int = 30000,
                    rays: bool = True, fps: float = 30.0, frustum_depth: float = 0.3,
-                   set_camera: bool = True, body_sink=None) -> ViewStats:
+                   set_camera: bool = True, body_sink=None, autoplay: bool = True) -> ViewStats:
     """Draw a :class:`Review` into ``meshcat`` (replacing ``/review``) and set its animation.
 
     Args:
@@ -164,6 +164,7 @@ def publish_review(meshcat: Meshcat, review: Review, body_faces: int = 2500, sce
         rays: draw the keypoint rays.
         fps: playback rate of the timeline (frames of the review per second).
         set_camera: place the viewer's camera behind the recording camera, looking at the body.
+        autoplay: play the timeline once on load (see below; the static page activates it itself).
         body_sink: if given, the per-frame bodies are handed to this :class:`CompactBodies`
             instead of being sent to Meshcat (their visibility and animation still are).
     """
@@ -242,8 +243,9 @@ def publish_review(meshcat: Meshcat, review: Review, body_faces: int = 2500, sce
         anim = MeshcatAnimation(frames_per_second=fps)
         # Autoplay (once, then back to frame 0): the viewer activates the clips only when they play,
         # and the time scrubber moves only active clips, so without it scrubbing would do nothing
-        # until the user pressed "play".
-        anim.set_autoplay(True)
+        # until the user pressed "play".  The static page instead activates them with a script
+        # (_ACTIVATE_JS): a page that keeps playing made headless Chromium hang at times.
+        anim.set_autoplay(autoplay)
         for path in groups:
             i = int(path.rsplit("/", 1)[1])
             if i > 0:
@@ -274,14 +276,29 @@ def static_html(review: Review, compact: bool = True, **kwargs) -> tuple[str, Vi
     """
     meshcat = start_meshcat()
     sink = CompactBodies() if compact else None
-    stats = publish_review(meshcat, review, body_sink=sink, **kwargs)
+    stats = publish_review(meshcat, review, body_sink=sink, autoplay=False, **kwargs)
     html = meshcat.StaticHtml()
     # Shut the throwaway server down now: a Meshcat server left listening on localhost made
     # headless Chromium hang on the static page (measured), and it holds a port.
     del meshcat
     if sink is not None:
         html = sink.inject(html)
+    end = html.rfind("</body>")
+    html = html[:end] + _ACTIVATE_JS + html[end:]
     return html, stats
+
+
+# Activates the timeline's clips when the viewer loads the animation (play, pause at once, show
+# frame 0), so the time scrubber works from the start without the page running the clock.
+_ACTIVATE_JS = """<script>
+(function () {
+  const a = viewer.animator, load = a.load.bind(a);
+  a.load = function (clips, options) {
+    load(clips, options); a.play(); a.pause(); a.seek(0); viewer.set_dirty();
+  };
+})();
+</script>
+"""
 
 
 class CompactBodies:
