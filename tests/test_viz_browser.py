@@ -184,17 +184,12 @@ def test_compare_and_ground_truth_drawn_side_by_side(chromium, results, tmp_path
 
     ds = Path(__import__("json").loads((results / "config.json").read_text())["dataset"])
     other = tmp_path / "other"
-    results_from_ground_truth(ds, other, results.name, offset=(0.0, 0.0, 0.0))
-    # Shift the "other method" sideways so it does not hide behind the fit.
-    from prox_drake.io import FrameResult, read_frame_result, result_frames, write_frame_result
-    for frame in result_frames(other, results.name):
-        r = read_frame_result(other, results.name, frame)
-        shifted = FrameResult(vertices=r.vertices + [0.0, 0.0, 0.9], joints=r.joints, keypoints=r.keypoints + [0, 0, 0.9],
-                              model=r.model, faces=r.faces)
-        write_frame_result(other, results.name, frame, shifted, overwrite=True)
+    # The "other method": the ground truth lifted 0.9 m, so it does not hide inside the fit.
+    results_from_ground_truth(ds, other, results.name, offset=(0.0, 0.0, 0.9))
     html = tmp_path / "cmp.html"
-    r = subprocess.run([sys.executable, str(ROOT / "programs" / "view.py"), str(results), "--gt", "--compare", str(other),
-                        "--html", str(html), "--body-faces", "1500"], capture_output=True, text=True, timeout=300)
+    r = subprocess.run([sys.executable, str(ROOT / "programs" / "view.py"), str(results), "--gt",
+                        "--compare", str(other), "--html", str(html), "--body-faces", "1500"],
+                       capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     text = html.read_text()
     assert '"kind": "gt"' in text and '"kind": "compare"' in text

@@ -44,7 +44,8 @@ def test_decimation_is_reused_for_posed_frames(body):
     # A pure translation moves every decimated vertex by the same amount.
     p2 = model.rest_params()
     p2.translation = np.array([0.3, -0.2, 0.1])
-    np.testing.assert_allclose(dec.apply(model.forward(p2).vertices) - dec.apply(rest), np.tile([0.3, -0.2, 0.1], (dec.n_clusters, 1)), atol=1e-9)
+    moved = dec.apply(model.forward(p2).vertices) - dec.apply(rest)
+    np.testing.assert_allclose(moved, np.tile([0.3, -0.2, 0.1], (dec.n_clusters, 1)), atol=1e-9)
     # States reduce as "worst of the merged vertices".
     mask = np.zeros(len(rest), bool)
     mask[0] = True

@@ -43,7 +43,8 @@ def test_drawn_keypoints_match_fit_reprojection(fitted):
     kp2d = ds.keypoints(rec, frame).body
     ov = draw_overlay(image, cam, res.vertices, res.faces, kp2d, res.keypoints)
 
-    inside = (expected[:, 0] >= 0) & (expected[:, 0] < cam.width) & (expected[:, 1] >= 0) & (expected[:, 1] < cam.height)
+    inside = ((expected[:, 0] >= 0) & (expected[:, 0] < cam.width)
+              & (expected[:, 1] >= 0) & (expected[:, 1] < cam.height))
     assert inside.sum() >= 15
     err = np.linalg.norm(ov.fitted_uv[inside] - expected[inside], axis=1)
     assert err.max() < 2.0, err
