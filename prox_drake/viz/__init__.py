@@ -3,5 +3,7 @@
 Modules: ``review`` (gathers a results folder: bodies, keypoints, camera, scene states; numpy),
 ``decimate`` (fixed vertex-clustering decimation reused across frames; numpy/scipy),
 ``overlay`` (2D drawings over the camera images; OpenCV), ``meshcat_view`` (the 3D view; the
-only module here that imports pydrake, so importing this package does not load Drake).
+only module here that imports pydrake, so importing this package does not load Drake),
+``browser`` (headless Chromium screenshots), ``samples`` (stand-in results for tests and the
+size benchmark).
 """
