@@ -31,6 +31,8 @@ def parse_args(argv=None):
     p.add_argument("--solver", choices=["snopt", "ipopt", "gn", "lbfgs"], default="snopt")
     p.add_argument("--penetration", choices=["constraint", "penalty"], default="constraint",
                    help="non-penetration as hard constraints (default) or as a PROX-style penalty")
+    p.add_argument("--self-penetration", choices=["constraint", "penalty", "off"], default="off",
+                   help="skeleton-sphere self-penetration (default off, as benchmarked)")
     p.add_argument("--body", choices=["anny", "smplx"], default="anny")
     p.add_argument("--model-path", type=Path, default=None, help="SMPL-X model file (--body smplx)")
     p.add_argument("--overwrite", action="store_true", help="refit frames that already have results")
@@ -52,7 +54,8 @@ def main(argv=None) -> int:
         if unknown:
             raise InputError(args.dataset, f"no recording named {', '.join(unknown)}")
         model = load_body_model(args.body, model_path=args.model_path)
-        config = FitConfig(mode=args.mode, solver=SolverConfig(name=args.solver), penetration=args.penetration)
+        config = FitConfig(mode=args.mode, solver=SolverConfig(name=args.solver), penetration=args.penetration,
+                           self_penetration=args.self_penetration)
         failed = 0
         for rec in recordings:
             summary = fit_recording(dataset, rec, model, config, args.out, frames=args.frames,

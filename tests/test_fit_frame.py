@@ -126,3 +126,26 @@ def test_no_person_is_a_clear_error(model, camera):
     kp[0] = [900, 500, 0.8]  # only a nose: no torso to start from
     with pytest.raises(NoPersonError, match="torso"):
         fit_frame(model, FrameData(kp, camera, name="frame_0002_keypoints.json"))
+
+
+def test_self_penetration_constraint_keeps_the_hand_out_of_the_torso(model, camera):
+    """Keypoints of a body whose left forearm is pushed into its chest, fitted from that body:
+    with the sphere constraint the fit moves the parts apart; without it, it stays inside."""
+    gt = model.rest_params()
+    gt.pose[model.joint_index("upperarm01.L")] = [1.5, 1.2, -0.6]  # forward, rotated in, adducted
+    gt.pose[model.joint_index("lowerarm01.L"), 0] = 1.5  # (all within the joint limits)
+    gt.translation = np.array([0.0, 0.0, 1.0])
+    spheres = model.spheres
+    out = model.forward(gt)
+    c = spheres.centres(out.joints)
+    i, j = spheres.pairs.T
+    gap = lambda c: (np.linalg.norm(c[i] - c[j], axis=1) - spheres.radius[i] - spheres.radius[j]).min()  # noqa: E731
+    assert gap(c) < -0.02  # the ground truth itself self-penetrates
+    stage = Stage("body", pose_prior=1e-4, upright_prior=0.0, self_contact=True, gn_iterations=40)
+    fits = {}
+    for mode in ("off", "constraint"):
+        config = FitConfig(mode="rgb", stages=(stage,), solver=SolverConfig(name="gn"), self_penetration=mode)
+        fit = fit_frame(model, FrameData(_observe(model, gt, camera), camera), config, init=gt)
+        fits[mode] = gap(spheres.centres(model.forward(fit.params).joints))
+    assert fits["constraint"] >= -1e-3
+    assert fits["off"] < fits["constraint"] - 0.01

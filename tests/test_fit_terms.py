@@ -126,3 +126,21 @@ def test_gmof_residual_forms():
         dk[k] = h
         fd = (gmof_vector(e + dk, 0.5)[0] - gmof_vector(e - dk, 0.5)[0]) / (2 * h)
         np.testing.assert_allclose(dsv[:, :, k], fd, atol=1e-8)
+
+
+def test_self_penetration_jacobian_and_pairs(setup):
+    model, layout, base, x0, camera, _ = setup
+    spheres = model.spheres
+    parts = set(spheres.part)
+    assert {"torso_low", "head", "hand.L", "foot.R"} <= parts
+    pair_parts = {frozenset((spheres.part[i], spheres.part[j])) for i, j in spheres.pairs}
+    assert frozenset(("upperarm.L", "forearm.L")) not in pair_parts  # neighbours are never tested
+    assert frozenset(("hand.L", "torso_high")) in pair_parts
+    term = T.SelfPenetration(spheres, spheres.pairs[:80], tolerance=0.0)
+
+    def values(x):
+        return term.values(FitState(model, layout, base).at(x))[0]
+
+    g, G = term.values(FitState(model, layout, base).at(x0))
+    fd = _fd(values, x0, _eps(layout))
+    assert np.abs(G - fd).max() / np.abs(fd).max() < 1e-5

@@ -260,6 +260,9 @@ class AnnyModel(BodyModel):
 
         self.contact_sets = contact.anny_contact_sets(self)
         self.joint_limits = limits.anny_joint_limits(self)
+        from prox_drake.body.spheres import anny_spheres  # noqa: PLC0415
+
+        self.spheres = anny_spheres(self)
 
     def _build_identity(self, shape: np.ndarray) -> Identity:
         a = self._a

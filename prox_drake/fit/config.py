@@ -23,6 +23,7 @@ class Stage:
         data_weight: weight of E_J.
         pose_prior: weight of the L2 pose prior; shape_prior: weight of the shape prior.
         upright_prior: weight of the body-up-is-world-up prior (tilt only).
+        self_contact: whether self-penetration is checked in this stage (when configured).
         scene: whether the scene terms (non-penetration, contact) are on in this stage.
         depth: whether E_D is on (only in depth modes).
         depth_weight: weight of E_D in this stage.
@@ -45,6 +46,7 @@ class Stage:
     depth_weight: float = 100.0
     contact_weight: float = 1e3
     upright_prior: float = 1e3
+    self_contact: bool = False
     max_iterations: int = 200
     gn_iterations: int = 30
     depth_anchor: float = 0.0
@@ -55,8 +57,9 @@ def default_stages() -> tuple[Stage, ...]:
     return (
         Stage("camera", free_body=False, keypoints="torso", pose_prior=0.0, depth_anchor=1e2, depth_weight=10.0),
         Stage("body coarse", pose_prior=400.0, shape_prior=100.0, depth_weight=10.0),
-        Stage("body fine", pose_prior=50.0, free_shape=True, shape_prior=20.0, depth_weight=100.0),
-        Stage("scene", pose_prior=30.0, free_shape=True, shape_prior=20.0, scene=True, depth_weight=500.0),
+        Stage("body fine", pose_prior=50.0, free_shape=True, shape_prior=20.0, depth_weight=100.0, self_contact=True),
+        Stage("scene", pose_prior=30.0, free_shape=True, shape_prior=20.0, scene=True, depth_weight=500.0,
+              self_contact=True),
     )
 
 
@@ -88,6 +91,8 @@ class FitConfig:
         penetration: "constraint" (hard, default), "penalty" (PROX-style squared-hinge cost,
             weight ``penalty_weight``) or "off" (scene modes without E_P, for ablations).
         contact: whether E_C is on in scene modes (off for ablations).
+        self_penetration: "constraint", "penalty" or "off" (default, as the benchmarks were
+            measured): skeleton-sphere self-penetration in the stages with ``self_contact``.
         penetration_tolerance: metres a vertex may be inside the scene.
         penetration_vertices: how many body vertices carry non-penetration rows before
             screening (farthest-point sample of the skin).
@@ -103,6 +108,7 @@ class FitConfig:
     stages: tuple[Stage, ...] = field(default_factory=default_stages)
     solver: SolverConfig = field(default_factory=SolverConfig)
     penetration: str = "constraint"
+    self_penetration: str = "off"
     contact: bool = True
     penalty_weight: float = 1e4
     penetration_tolerance: float = 0.005
@@ -121,8 +127,9 @@ class FitConfig:
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        if self.penetration not in ("constraint", "penalty", "off"):
-            raise ValueError("penetration must be 'constraint', 'penalty' or 'off'")
+        for name in ("penetration", "self_penetration"):
+            if getattr(self, name) not in ("constraint", "penalty", "off"):
+                raise ValueError(f"{name} must be 'constraint', 'penalty' or 'off'")
 
     @property
     def uses_scene(self) -> bool:

@@ -227,6 +227,12 @@ def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: Fi
     if stage.free_shape and stage.shape_prior > 0:
         costs.append(T.ShapePrior(layout, mean=model.default_shape, std=np.full(model.n_shape, 0.15),
                                   weight=stage.shape_prior))
+    spheres = getattr(model, "spheres", None)
+    if stage.free_body and stage.self_contact and config.self_penetration != "off" and spheres is not None:
+        pairs = T.screened_sphere_pairs(spheres, state.at(layout.pack(state.base)).joints()[0])
+        if len(pairs):
+            term = T.SelfPenetration(spheres, pairs)
+            (constraints if config.self_penetration == "constraint" else costs).append(term)
     root_offset = np.zeros(3)  # ANNY: the root joint is the body origin
     if layout.translation_free:
         linear.append(T.InFrontOfCamera(data.camera, layout, root_offset, min_depth=config.min_depth))

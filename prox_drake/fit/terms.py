@@ -295,6 +295,49 @@ def rest_vertex_normals(model, ids: np.ndarray) -> np.ndarray:
     return vertex_normals(v, model.faces)[ids]
 
 
+@dataclass
+class SelfPenetration(Term):
+    """Self-penetration on skeleton spheres: ``g_p = |c_i - c_j| - (r_i + r_j) >= -tolerance``
+    for screened pairs of spheres on non-neighbouring parts (``body/spheres.py``).
+
+    A CPU stand-in for PROX's CUDA BVH cone-distance term; as a constraint (default) one row
+    per pair, as a penalty the hinge ``max(0, -g - tolerance)``.
+    """
+
+    spheres: object
+    pairs: np.ndarray
+    tolerance: float = 0.0
+    weight: float = 1e3
+    name: str = "self penetration"
+    is_cost: bool = False
+
+    def values(self, state: FitState):
+        joints, J = state.joints()
+        c = self.spheres.centres(joints)
+        Jc = self.spheres.centre_jacobian(np.asarray(J))
+        i, j = self.pairs[:, 0], self.pairs[:, 1]
+        d = c[i] - c[j]
+        n = np.maximum(np.linalg.norm(d, axis=1), 1e-9)
+        g = n - self.spheres.radius[i] - self.spheres.radius[j]
+        return g, np.einsum("pa,pax->px", d / n[:, None], Jc[i] - Jc[j])
+
+    def bounds(self):
+        return np.full(len(self.pairs), -self.tolerance), np.full(len(self.pairs), np.inf)
+
+    def residuals(self, state: FitState):
+        g, G = self.values(state)
+        on = -g - self.tolerance > 0
+        return np.where(on, -g - self.tolerance, 0.0), np.where(on[:, None], -G, 0.0)
+
+
+def screened_sphere_pairs(spheres, joints: np.ndarray, margin: float = 0.10) -> np.ndarray:
+    """Pairs whose gap is below ``margin`` metres at the given joint positions."""
+    c = spheres.centres(joints)
+    i, j = spheres.pairs[:, 0], spheres.pairs[:, 1]
+    gap = np.linalg.norm(c[i] - c[j], axis=1) - spheres.radius[i] - spheres.radius[j]
+    return spheres.pairs[gap < margin]
+
+
 # ----------------------------------------------------------------------------- E_D
 @dataclass
 class DepthScanToMesh(Term):
