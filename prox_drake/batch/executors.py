@@ -191,6 +191,30 @@ def _ray_call(fn, *args):
     return fn(*args)
 
 
+def _check_reachable(address: str | None, timeout: float = 10.0) -> None:
+    """Fail fast on a ``host:port`` (or ``ray://host:port``) nobody listens on: ``ray.init``
+    would otherwise keep retrying for minutes."""
+    if address == "auto":
+        try:  # where "auto" leads: RAY_ADDRESS, else the last `ray start` on this machine
+            from ray._private.services import get_ray_address_from_environment
+
+            address = get_ray_address_from_environment("auto", None)
+        except Exception:  # private API; without it Ray itself reports the problem
+            return
+    if not address or address == "auto" or address.startswith("local"):
+        return
+    hostport = address.split("://", 1)[-1]
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        return  # let Ray judge other address forms
+    import socket
+
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise ConnectionError(f"no Ray cluster reachable at {address} ({exc})") from None
+
+
 class RayExecutor:
     """Tasks on a Ray cluster (``address``: "auto", "ray://host:10001", "host:6379"), or on a Ray
     instance started here when ``address`` is None (with ``workers`` CPUs).
@@ -209,6 +233,7 @@ class RayExecutor:
         self._ray = ray
         self._owns = not ray.is_initialized()
         if self._owns:
+            _check_reachable(address)
             kwargs = dict(include_dashboard=False, log_to_driver=False)
             if address is None and workers:
                 kwargs["num_cpus"] = int(workers)
