@@ -87,15 +87,16 @@ class LocalExecutor:
 
     Args:
         workers: processes (default: CPU count).
-        threads: BLAS/OpenMP threads per worker (default: CPU count / workers, at least 1), so
-            parallel workers do not oversubscribe the cores.
+        threads: BLAS/OpenMP threads per worker (default 1, as Ray does: the fit's matrices are
+            small, and one thread fitted faster even with a single worker, 0.65 vs 1.14 s/frame
+            with two threads in ``benchmarks/bench_batch.py``); an environment value wins.
     """
 
     name = "local"
 
     def __init__(self, workers: int | None = None, threads: int | None = None):
         self.workers = max(1, int(workers or os.cpu_count() or 1))
-        self.threads = threads or max(1, (os.cpu_count() or 1) // self.workers)
+        self.threads = max(1, int(threads or 1))
         self._context = multiprocessing.get_context("spawn")
 
     def share(self, payload):
