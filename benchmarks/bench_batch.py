@@ -74,7 +74,8 @@ def main(argv=None) -> int:
                 finally:
                     executor.close()
                 assert not summary.failed, summary.lines()
-                per_frame = [s for r in read_manifest(out)["tasks"].values() for s in r.get("frame_seconds", {}).values()]
+                records = read_manifest(out)["tasks"].values()
+                per_frame = [s for r in records for s in r.get("frame_seconds", {}).values()]
                 shutil.rmtree(out, ignore_errors=True)
                 if best is None or summary.seconds < best[1].seconds:
                     best = (start, summary, per_frame)

@@ -22,7 +22,8 @@ FRAMES = [f"f{i:03d}" for i in range(5)]
 
 def _spec(tmp_path) -> BatchSpec:
     (tmp_path / "data").mkdir(exist_ok=True)
-    return BatchSpec(str(tmp_path / "data"), str(tmp_path / "out"), FitConfig(mode="rgb", solver=SolverConfig(name="gn")))
+    config = FitConfig(mode="rgb", solver=SolverConfig(name="gn"))
+    return BatchSpec(str(tmp_path / "data"), str(tmp_path / "out"), config)
 
 
 def _placeholder(out, rec, frame):

@@ -41,7 +41,7 @@ def parse_args(argv=None):
     p.add_argument("--workers", type=int, default=None,
                    help="local: processes (default: CPU count); ray without --address: CPUs of the local instance")
     p.add_argument("--address", default=None,
-                   help="Ray cluster address ('auto' = the cluster this machine belongs to); default: start a local instance")
+                   help="Ray cluster address ('auto': the cluster this machine belongs to); default: a local instance")
     p.add_argument("--retries", type=int, default=2, help="retries of a failed task (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p.parse_args(argv)
