@@ -49,6 +49,10 @@ def test_bad_frame_is_reported_and_skipped_then_resume(dataset, tmp_path):
     assert not result_done(tmp_path, rec, frames[1])
     first = read_frame_result(tmp_path, rec, frames[0])
     assert first.model == "anny" and first.vertices.shape == (model.n_vertices, 3)
+    stages = json.loads(first.metadata["stages_json"])  # per-stage report travels with the result
+    assert [s["stage"] for s in stages] == ["camera", "body"]
+    assert "E_J keypoints" in stages[-1]["cost_terms"] and stages[-1]["iterations"] > 0
+    assert all(s["max_violation"] >= 0 and s["time"] > 0 for s in stages)
     assert (tmp_path / rec / "config.json").is_file()
     again = fit_recording(ds, rec, model, config, tmp_path, progress=False)  # resume: nothing redone
     assert sorted(again.done_before) == sorted([frames[0], frames[2]]) and again.fitted == []

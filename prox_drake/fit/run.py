@@ -8,6 +8,7 @@ person) is reported and skipped, never fatal, and never touches results already 
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -77,8 +78,11 @@ def to_result(model: BodyModel, fit: FrameFit) -> FrameResult:
         keypoints=out.keypoints.astype(np.float32), params=fit.params.as_dict(), model=model.name,
         status="; ".join(f"{s['stage']}: {s['status']}" for s in summary["stages"]),
         iterations=fit.iterations, time=fit.time, faces=model.faces,
+        # Per stage: solver, status, iterations, time, cost per term, largest violation, violated
+        # bindings by name (JSON, since result metadata holds scalars and strings only).
         metadata={"success": bool(fit.success), "max_violation": float(fit.max_violation),
-                  "orientation": fit.orientation, "solver": fit.stages[-1][1].solver if fit.stages else ""},
+                  "orientation": fit.orientation, "solver": fit.stages[-1][1].solver if fit.stages else "",
+                  "stages_json": json.dumps(summary["stages"], default=float)},
     )  # fmt: skip
 
 
