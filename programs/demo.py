@@ -59,8 +59,10 @@ def main(argv: list[str] | None = None) -> int:
 
     t0 = time.perf_counter()
     ds_dir = out / "dataset"
-    # The quick generator settings (one scene, small SDF) with larger images for readable overlays.
-    generate(SynthConfig.quick(ds_dir, args.seed, frames=args.frames, image_scale=0.25, progress=False))
+    # The quick generator settings (one scene) with larger images for readable overlays and the
+    # benchmark's SDF resolution: at 64^3 (9 cm voxels) the interpolated SDF cannot represent a
+    # sofa cushion and non-penetration rows can stall.
+    generate(SynthConfig.quick(ds_dir, args.seed, frames=args.frames, image_scale=0.25, sdf_dim=128, progress=False))
     dataset = ProxDataset(ds_dir)
     rec = dataset.recordings()[0]
     step(f"synthetic recording {rec}: {len(dataset.frames(rec))} frames -> {ds_dir}", t0)

@@ -59,7 +59,7 @@ def default_stages() -> tuple[Stage, ...]:
         Stage("body coarse", pose_prior=400.0, shape_prior=100.0, depth_weight=10.0),
         Stage("body fine", pose_prior=50.0, free_shape=True, shape_prior=20.0, depth_weight=100.0, self_contact=True),
         Stage("scene", pose_prior=30.0, free_shape=True, shape_prior=20.0, scene=True, depth_weight=500.0,
-              self_contact=True),
+              self_contact=True, gn_iterations=60),
     )
 
 

@@ -368,7 +368,7 @@ def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, 
     scene_on = config.uses_scene and stage.scene and data.scene is not None
     extra = np.zeros(0, dtype=int)
     t_stage = time.perf_counter()
-    for round_ in range(3):  # active-set rounds: add vertices found penetrating, re-solve
+    for round_ in range(5):  # active-set rounds: add vertices found penetrating, re-solve
         if scene_on and config.penetration != "off":
             ctx["pen_points"] = _screened_penetration_points(model, params, data.scene.sdf, ctx["pen_candidates"],
                                                              config, extra)
