@@ -48,6 +48,19 @@ class Term:
         return self.weight * float(s @ s), 2.0 * self.weight * (s @ J)
 
 
+class LowerBoundConstraint(Term):
+    """A constraint ``g(x) >= lower`` (``values``/``bounds``) that can also serve as a penalty:
+    the hinge ``s = max(0, lower - g)`` with its Jacobian (PROX-style penalty baselines)."""
+
+    is_cost: bool = False
+
+    def residuals(self, state: FitState):
+        g, G = self.values(state)
+        viol = self.bounds()[0] - g
+        on = viol > 0
+        return np.where(on, viol, 0.0), np.where(on[:, None], -G, 0.0)
+
+
 # ----------------------------------------------------------------------------- E_J
 @dataclass
 class KeypointReprojection(Term):
@@ -217,7 +230,7 @@ class TranslationAnchor(Term):
 
 # ----------------------------------------------------------------------------- scene
 @dataclass
-class Penetration(Term):
+class Penetration(LowerBoundConstraint):
     """Scene non-penetration for a vertex set: ``g_i = sdf(v_i) >= -tolerance`` (PROX Eq. 6).
 
     As a constraint (default) it is one row per vertex.  As a cost (the PROX-style
@@ -243,12 +256,6 @@ class Penetration(Term):
 
     def bounds(self):
         return np.full(self.points.n, -self.tolerance), np.full(self.points.n, np.inf)
-
-    def residuals(self, state: FitState):
-        d, J = self.values(state)
-        viol = -d - self.tolerance
-        on = viol > 0
-        return np.where(on, viol, 0.0), np.where(on[:, None], -J, 0.0)
 
 
 @dataclass
@@ -296,12 +303,12 @@ def rest_vertex_normals(model, ids: np.ndarray) -> np.ndarray:
 
 
 @dataclass
-class SelfPenetration(Term):
+class SelfPenetration(LowerBoundConstraint):
     """Self-penetration on skeleton spheres: ``g_p = |c_i - c_j| - (r_i + r_j) >= -tolerance``
     for screened pairs of spheres on non-neighbouring parts (``body/spheres.py``).
 
-    A CPU stand-in for PROX's CUDA BVH cone-distance term; as a constraint (default) one row
-    per pair, as a penalty the hinge ``max(0, -g - tolerance)``.
+    A CPU stand-in for PROX's CUDA BVH cone-distance term; as a constraint one row per pair,
+    as a penalty the hinge ``max(0, -g - tolerance)`` (``FitConfig.self_penetration``).
     """
 
     spheres: object
@@ -323,11 +330,6 @@ class SelfPenetration(Term):
 
     def bounds(self):
         return np.full(len(self.pairs), -self.tolerance), np.full(len(self.pairs), np.inf)
-
-    def residuals(self, state: FitState):
-        g, G = self.values(state)
-        on = -g - self.tolerance > 0
-        return np.where(on, -g - self.tolerance, 0.0), np.where(on[:, None], -G, 0.0)
 
 
 def screened_sphere_pairs(spheres, joints: np.ndarray, margin: float = 0.10) -> np.ndarray:
