@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pytest
 
-from prox_drake.body import BODY25_NAMES, FitLayout, LayoutSpec, default_layout_spec
+from prox_drake.body import BODY25_NAMES, FitLayout, default_layout_spec
 from prox_drake.body import anny as anny_mod
 from prox_drake.body.anny import load_anny, phenotype_coefficients
 from prox_drake.errors import ModelFileError
