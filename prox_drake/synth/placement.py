@@ -296,19 +296,9 @@ class Placer:
         _, f_hi = place(hi)
         if f_lo is None or f_hi is None or np.sign(f_lo) == np.sign(f_hi):
             return None
-        s_lo = np.sign(f_lo)
-        best = None
-        for _ in range(14):
-            mid = 0.5 * (lo + hi)
-            best, f = place(mid)
-            if f is None:
-                return None
-            if abs(f) < 0.001:
-                break
-            if np.sign(f) == s_lo:
-                lo = mid
-            else:
-                hi = mid
+        best = _bisect(place, lo, hi, np.sign(f_lo))
+        if best is None:
+            return None
         return self.finish(*best, required=("back", "gluteus"), optional=("thighs", "L_Hand", "R_Hand", "L_Leg", "R_Leg"))
 
     def touching_wall(self, shape, scene, wall: int, along: float, rng) -> Placed | None:
@@ -370,35 +360,44 @@ class Placer:
         for extra in (0.0, 0.2, 0.4):
             bend = bend0 + extra
             hi, f_hi = 1.3, place(1.3)[1]
-            lo = f_lo = None
+            lo = None
             for flex in np.arange(1.15, -0.31, -0.15):
                 f = place(flex)[1]
                 if f is None:
                     return None
                 if f < 0:
-                    lo, f_lo = flex, f
+                    lo = flex
                     break
                 hi, f_hi = flex, f
             if lo is not None and f_hi is not None and f_hi > 0:
                 break
         if lo is None or f_hi is None or f_hi < 0:
             return None
-        best = None
-        for _ in range(14):
-            mid = 0.5 * (lo + hi)
-            best, f = place(mid)
-            if f is None:
-                return None
-            if abs(f) < 0.001:
-                break
-            if f < 0:
-                lo = mid
-            else:
-                hi = mid
+        best = _bisect(place, lo, hi, -1.0)  # f < 0 at lo
+        if best is None:
+            return None
         p, o, over = best
         if over < 0.3:
             return None
         return self.finish(p, o, required=("L_Hand", "R_Hand", "L_Leg", "R_Leg"))
+
+
+def _bisect(place, lo: float, hi: float, sign_lo: float, steps: int = 14, tol: float = 0.001):
+    """Bisect the bracketed root of ``place(x)[1]`` (its sign at ``lo`` is ``sign_lo``); returns
+    ``place``'s first value at the last midpoint, or None when ``place`` fails."""
+    best = None
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        best, f = place(mid)
+        if f is None:
+            return None
+        if abs(f) < tol:
+            break
+        if np.sign(f) == sign_lo:
+            lo = mid
+        else:
+            hi = mid
+    return best
 
 
 def _wall_dir(wall: int) -> np.ndarray:
