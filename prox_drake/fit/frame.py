@@ -109,6 +109,39 @@ def body_samples(model: BodyModel, key: str, ids: np.ndarray, k: int) -> np.ndar
     return _SAMPLES[cache_key]
 
 
+_SAMPLE_SETS: dict = {}
+
+
+def _sample_set(model: BodyModel, key: str, ids: np.ndarray, k: int):
+    """A cached farthest-point subsample as (PointSet, rest normals (k, 3))."""
+    cache_key = (model.name, key, k, len(ids))
+    if cache_key not in _SAMPLE_SETS:
+        sub = body_samples(model, key, ids, k)
+        _SAMPLE_SETS[cache_key] = (model.vertex_points(sub), T.rest_vertex_normals(model, sub))
+    return _SAMPLE_SETS[cache_key]
+
+
+def scene_context(model: BodyModel, config: FitConfig) -> dict:
+    """Scene-term inputs shared by every frame: contact vertices (with rest normals) and the
+    candidates for non-penetration rows."""
+    surface = model.surface_ids
+    parts = [p for p in config.contact_parts if p in model.contact_sets]
+    union = contact_union(model.contact_sets, parts) if parts else surface[:1]
+    points, normals = _sample_set(model, "contact", union, 600)
+    return {"contact_points": points, "contact_normals": normals,
+            "pen_candidates": body_samples(model, "penetration", surface, config.penetration_vertices)}
+
+
+def depth_context(model: BodyModel, config: FitConfig, points_W: np.ndarray) -> dict:
+    """E_D inputs of one frame: the depth points (subsampled to ``config.depth_points``, fixed
+    seed) and the candidate body vertices with their rest normals."""
+    pts = np.asarray(points_W, float)
+    if len(pts) > config.depth_points:
+        pts = pts[np.random.default_rng(0).choice(len(pts), config.depth_points, replace=False)]
+    body, normals = _sample_set(model, "depth", model.surface_ids, 2000)
+    return {"depth_points": pts, "depth_body": body, "depth_normals": normals}
+
+
 def _stage_layout(model: BodyModel, stage: Stage) -> FitLayout:
     joints = tuple((n, "xyz") for n in model.body_joints) if stage.free_body else ()
     return FitLayout(model, LayoutSpec(
@@ -313,21 +346,10 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
     if not np.any(kp[:, 2] > 0):
         raise NoPersonError(data.name or None, "no keypoint has positive confidence (no person detected)")
     ctx: dict = {}
-    surface = model.surface_ids
     if config.uses_scene and data.scene is not None:
-        parts = [p for p in config.contact_parts if p in model.contact_sets]
-        cids = body_samples(model, "contact", contact_union(model.contact_sets, parts), 600) if parts else surface[:1]
-        ctx["contact_points"] = model.vertex_points(cids)
-        ctx["contact_normals"] = T.rest_vertex_normals(model, cids)
-        ctx["pen_candidates"] = body_samples(model, "penetration", surface, config.penetration_vertices)
+        ctx.update(scene_context(model, config))
     if config.uses_depth and data.depth_points_W is not None:
-        pts = np.asarray(data.depth_points_W, float)
-        if len(pts) > config.depth_points:
-            pts = pts[np.random.default_rng(0).choice(len(pts), config.depth_points, replace=False)]
-        ctx["depth_points"] = pts
-        bids = body_samples(model, "depth", surface, 2000)
-        ctx["depth_body"] = model.vertex_points(bids)
-        ctx["depth_normals"] = T.rest_vertex_normals(model, bids)
+        ctx.update(depth_context(model, config, data.depth_points_W))
 
     starts = [("warm", init, None, True)] if init is not None else initial_params(model, data, config)
     stages = list(config.stages)

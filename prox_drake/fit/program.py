@@ -25,7 +25,7 @@ from pydrake.solvers import (
     SolverOptions,
 )
 
-from prox_drake.fit.blocks import _XView
+from prox_drake.fit.blocks import FrameBlock, frame_blocks
 from prox_drake.fit.state import FitState
 from prox_drake.fit.terms import Term
 
@@ -43,7 +43,7 @@ class Program:
 
     Attributes:
         prog: the MathematicalProgram; x: its decision variables (layout order).
-        costs, constraints: (term, binding) pairs.
+        costs: (cost block, binding) pairs; constraints: (term, binding) pairs.
     """
 
     prog: MathematicalProgram
@@ -78,11 +78,10 @@ def build_program(state: FitState, costs: list[Term], constraints: list[Term], l
         A, lo, hi = term.linear()
         b = prog.AddLinearConstraint(A, lo, hi, x[term.variables(layout)])
         b.evaluator().set_description(term.name)
-    for term in costs:
-        vars_ = term.variables(layout)
-        b = prog.AddCost(_cost_function(term, state, vars_), x[vars_])
-        b.evaluator().set_description(term.name)
-        out.costs.append((term, b))
+    for block in frame_blocks(state, costs, [], [])[0]:
+        b = prog.AddCost(_cost_function(block), x[block.vars])
+        b.evaluator().set_description(block.name)
+        out.costs.append((block, b))
     for term in constraints:
         vars_ = term.variables(layout)
         lo, hi = term.bounds()
@@ -92,24 +91,18 @@ def build_program(state: FitState, costs: list[Term], constraints: list[Term], l
     return out
 
 
-def _uses_body(term: Term, layout) -> bool:
-    return len(term.variables(layout)) == layout.size
-
-
-def _cost_function(term: Term, state: FitState, vars_: np.ndarray):
-    body = _uses_body(term, state.layout)
-    view = _XView(np.zeros(state.layout.size))
+def _cost_function(block: FrameBlock):
+    """Drake callback of one cost block: ``|r|^2`` and its gradient ``2 r^T J`` on the block's
+    variables (the block maps them into the frame vector)."""
+    x = np.zeros(block.state.layout.size)
 
     def f(z):
         v, seed = _split(z)
-        if body:
-            value, grad = term.cost(state.at(v))
-        else:
-            view.x[vars_] = v
-            value, grad = term.cost(view)
+        x[block.vars] = v
+        r, J = block.residuals(x, with_jacobian=seed is not None)
         if seed is None:
-            return value
-        return AutoDiffXd(value, grad @ seed)
+            return float(r @ r)
+        return AutoDiffXd(float(r @ r), (2.0 * r @ J) @ seed)
 
     return f
 
@@ -180,15 +173,10 @@ def solve(program: Program, x0: np.ndarray, solver: str = "snopt", options: dict
         status = f"SNOPT info {result.get_solver_details().info}"
     else:
         status = result.get_solver_details().ConvertStatusToString()
-    state = program.state.at(x)
     cost_terms = {}
-    for term, b in program.costs:
-        if _uses_body(term, state.layout):
-            cost_terms[term.name] = term.cost(state)[0]
-        else:
-            view = _XView(np.zeros(state.layout.size))
-            view.x[:] = x
-            cost_terms[term.name] = term.cost(view)[0]
+    for block, _ in program.costs:
+        r, _ = block.residuals(x, with_jacobian=False)
+        cost_terms[block.name] = cost_terms.get(block.name, 0.0) + float(r @ r)
     max_violation, violated = _violations(program, x, feasibility)
     return SolveReport(x=x, success=bool(result.is_success()), status=status, solver=solver,
                        iterations=iterations, time=elapsed, cost_terms=cost_terms,

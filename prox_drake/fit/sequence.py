@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from prox_drake.body import BodyModel, BodyParams, FitLayout, LayoutSpec
+from prox_drake.body.contact import contact_union
 from prox_drake.fit import terms as T
 from prox_drake.fit.blocks import FrameBlock, LinearBlock
 from prox_drake.fit.config import FitConfig, Stage
@@ -37,7 +38,9 @@ from prox_drake.fit.frame import (
     _screened_penetration_points,
     _stage_terms,
     body_samples,
+    depth_context,
     fit_frame,
+    scene_context,
 )
 from prox_drake.fit.gn import solve_blocks
 from prox_drake.fit.state import FitState
@@ -246,17 +249,9 @@ def fit_window(model: BodyModel, frames: list[FrameData | None], init: list[Body
     ctx_base: dict = {"upright": True, "depth": None}
     surface = model.surface_ids
     if fc.uses_scene and scene is not None:
-        from prox_drake.body.contact import contact_union
-
-        parts = [p for p in fc.contact_parts if p in model.contact_sets]
-        cids = body_samples(model, "contact", contact_union(model.contact_sets, parts), 600)
-        ctx_base["contact_points"] = model.vertex_points(cids)
-        ctx_base["contact_normals"] = T.rest_vertex_normals(model, cids)
-        ctx_base["pen_candidates"] = body_samples(model, "penetration", surface, fc.penetration_vertices)
+        ctx_base.update(scene_context(model, fc))
     static_ids = None
     if scene is not None and cfg.contact_static > 0:
-        from prox_drake.body.contact import contact_union
-
         static_ids = body_samples(model, "static", contact_union(model.contact_sets, list(cfg.contact_parts)), 200)
     shape_prior = T.ShapePrior(win.layout, mean=model.default_shape, std=np.full(model.n_shape, 0.15),
                                weight=stage.shape_prior)
@@ -274,12 +269,7 @@ def fit_window(model: BodyModel, frames: list[FrameData | None], init: list[Body
                 ctx["pen_points"] = _screened_penetration_points(model, p_t, scene.sdf, ctx["pen_candidates"], fc,
                                                                  extra.get(t, ()))
             if fc.uses_depth and data.depth_points_W is not None:
-                pts = np.asarray(data.depth_points_W, float)
-                if len(pts) > fc.depth_points:
-                    pts = pts[np.random.default_rng(0).choice(len(pts), fc.depth_points, replace=False)]
-                bids = body_samples(model, "depth", surface, 2000)
-                ctx.update(depth_points=pts, depth_body=model.vertex_points(bids),
-                           depth_normals=T.rest_vertex_normals(model, bids))
+                ctx.update(depth_context(model, fc, data.depth_points_W))
             costs, constraints, linear = _stage_terms(model, states[t], win.layout, stage, data, fc, ctx)
             costs = [c for c in costs if not isinstance(c, T.ShapePrior)]  # one shape prior per window
             cost_blocks += [FrameBlock(c, states[t], win.index[t]) for c in costs]

@@ -3,7 +3,8 @@
 Every term is evaluated on a ``FitState`` and returns values with the Jacobian restricted to
 the decision variables it uses (``variables(layout)``), so a Drake binding can be bound to
 exactly those.  A cost term returns robust residuals ``s`` with cost ``weight * sum(s^2)``
-(see ``losses.py``); a constraint term returns values ``g`` with bounds ``lower <= g <= upper``.
+(``losses.py``; solvers see it through ``blocks.FrameBlock``, which applies the weight); a
+constraint term returns values ``g`` with bounds ``lower <= g <= upper``.
 Terms that can be either (penetration) implement both; the configuration picks the role.
 
 Frames: W world (scene), C colour camera; pixels for image terms, metres otherwise.
@@ -41,11 +42,6 @@ class Term:
     def residuals(self, state: FitState):  # pragma: no cover - abstract
         """Robust residuals s (m,) and ds/dx_vars (m, len(variables))."""
         raise NotImplementedError
-
-    def cost(self, state: FitState):
-        """Weighted cost value and its gradient over ``variables``."""
-        s, J = self.residuals(state)
-        return self.weight * float(s @ s), 2.0 * self.weight * (s @ J)
 
 
 class LowerBoundConstraint(Term):
