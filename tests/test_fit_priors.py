@@ -18,6 +18,7 @@ from prox_drake.body.smplx_synthetic import write_fake_smplx
 from prox_drake.fit.priors import (
     MIRROR, AnatomicalPosePrior, AnnyShapePrior, PosePriorConfig, neutral_pose, pose_structure,
 )  # fmt: skip
+from prox_drake.fit.blocks import frame_blocks
 from prox_drake.fit.state import FitState
 from tests.conftest import central_differences
 
@@ -76,6 +77,8 @@ def test_pose_prior_jacobian(which, anny, smplx, rng):
     term = AnatomicalPosePrior(layout, PosePriorConfig(symmetry=0.1, function_scale=(1.0, 2.0, 1.5)), weight=3.0)
     x0 = layout.pack(model.rest_params()) + rng.normal(size=layout.size) * 0.2
     _check_jacobian(term, model, layout, x0)
+    (block,), _ = frame_blocks(FitState(model, layout, model.rest_params()), [term], [], [])
+    assert np.allclose(block.residuals(x0)[0], np.sqrt(3.0) * term.residuals(_state(model, layout, x0))[0])
     assert len(term.row_labels) == len(term.residuals(_state(model, layout, x0))[0])
 
 
@@ -242,11 +245,14 @@ def test_shape_prior_jacobian(kwargs, anny, cal):
     for shape in _SHAPES:
         params = model.rest_params(shape)
         _check_jacobian(term, model, layout, layout.pack(params), eps=1e-6, rtol=1e-5)
-    # A layout with only some shape values free reads the others from the base parameters.
-    part = FitLayout(model, LayoutSpec(joints=(), free_shape=(1, 4)))
-    t2 = AnnyShapePrior(part, calibration=cal, **kwargs)
+    # A layout with only some shape values free takes the others from ``base_shape``; the
+    # term works through a solver's FrameBlock (which hands it the bare vector).
+    part = FitLayout(model, LayoutSpec(joints=(("spine05", "xyz"),), free_shape=(1, 4)))
+    t2 = AnnyShapePrior(part, calibration=cal, base_shape=_SHAPES[0], **kwargs)
     base = model.rest_params(_SHAPES[0])
-    r, J = t2.residuals(FitState(model, part, base).at(part.pack(base)))
+    state = FitState(model, part, base)
+    (block,), _ = frame_blocks(state, [t2], [], [])
+    r, J = block.residuals(part.pack(base))
     r_full, J_full = t2.shape_residuals(_SHAPES[0])
     assert np.allclose(r, r_full) and np.allclose(J, J_full[:, [1, 4]])
 

@@ -324,14 +324,17 @@ class AnnyShapePrior(Term):
     Rows: age, muscle, weight, height, proportions, gender, and stature when given.
 
     Attributes:
-        layout: the fit layout of an ANNY model (its free shape values are the variables;
-            fixed values are read from the state's base parameters).
+        layout: the fit layout of an ANNY model (its free shape values are the variables).
         age_years: (mean, std) of the age prior in years (default 40 +- 15: adults).
         gender: known gender (0 male, 1 female) or None.
         gender_std: std of the gender row; None: 0.05 if known, else 1/sqrt(12).
         stature: known standing height in metres, or None.
         stature_std: its std in metres (0.02).
         calibration: a ``ShapeCalibration`` (default: loaded from the project cache).
+        base_shape: (6,) values of the shape entries the layout keeps fixed (default the
+            model's default shape).  The term reads only ``state.x`` (solvers hand terms
+            that do not pose the body a bare vector, ``blocks._XView``), so pass the stage's
+            base shape when the layout frees only some values.
     """
 
     layout: FitLayout
@@ -341,6 +344,7 @@ class AnnyShapePrior(Term):
     stature: float | None = None
     stature_std: float = 0.02
     calibration: ShapeCalibration | None = None
+    base_shape: np.ndarray | None = None
     weight: float = 1.0
     name: str = "prior shape anny"
 
@@ -351,6 +355,8 @@ class AnnyShapePrior(Term):
         if self.calibration is None:
             self.calibration = load_shape_calibration(model)
         self._vars = np.arange(self.layout.shape_slice.start, self.layout.shape_slice.stop)
+        base = model.default_shape if self.base_shape is None else self.base_shape
+        self._base = np.array(base, dtype=float)
         self._gender0 = 0.5 if self.gender is None else float(self.gender)
         std = self.gender_std
         self._gender_std = (UNIFORM_STD if self.gender is None else 0.05) if std is None else float(std)
@@ -389,7 +395,9 @@ class AnnyShapePrior(Term):
         return np.array(rows), np.array(J)
 
     def residuals(self, state: FitState):
-        r, J = self.shape_residuals(state.params.shape)
+        shape = self._base.copy()
+        shape[self.layout.shape_free] = state.x[self._vars]
+        r, J = self.shape_residuals(shape)
         return r, J[:, self.layout.shape_free]
 
     def cost(self, shape: np.ndarray) -> float:
