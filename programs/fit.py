@@ -1,8 +1,13 @@
 """Fit bodies to a PROX-layout dataset: per frame (default) in rgb, prox, smplifyd or proxd mode.
 
+With --sequence each recording is fitted as one trajectory in overlapping windows (one shape,
+temporal smoothness, static contacts; frames without a detection are bridged), with the same
+outputs and resume behaviour.
+
 Examples:
     python programs/fit.py --dataset DIR --recording SynOffice_00001_01 --mode prox --out OUT
     python programs/fit.py --dataset DIR --recording all --frames 0:20 --solver ipopt --out OUT
+    python programs/fit.py --dataset DIR --recording SynOpenArea_00001_01 --sequence --out OUT
     python programs/fit.py --dataset PROX --recording N3Office_00034_01 --body smplx \\
         --model-path SMPLX_MALE.npz --out OUT
 
@@ -37,6 +42,13 @@ def parse_args(argv=None):
     p.add_argument("--model-path", type=Path, default=None, help="SMPL-X model file (--body smplx)")
     p.add_argument("--overwrite", action="store_true", help="refit frames that already have results")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--sequence", action="store_true",
+                   help="fit each recording as a sequence (windows solved by Gauss-Newton; --solver then picks "
+                        "the solver of the per-frame tracking that initialises them)")
+    p.add_argument("--window", type=int, default=100, help="--sequence: window length in frames")
+    p.add_argument("--overlap", type=int, default=30, help="--sequence: frames shared by neighbouring windows")
+    p.add_argument("--init-results", type=Path, default=None,
+                   help="--sequence: start from these per-frame results (default: tracking)")
     return p.parse_args(argv)
 
 
@@ -57,9 +69,19 @@ def main(argv=None) -> int:
         config = FitConfig(mode=args.mode, solver=SolverConfig(name=args.solver), penetration=args.penetration,
                            self_penetration=args.self_penetration)
         failed = 0
+        if args.sequence:
+            from prox_drake.fit.run_sequence import fit_recording_sequence
+            from prox_drake.fit.sequence import SequenceConfig
+
+            seq_config = SequenceConfig(frame=config, window=args.window, overlap=args.overlap)
         for rec in recordings:
-            summary = fit_recording(dataset, rec, model, config, args.out, frames=args.frames,
-                                    overwrite=args.overwrite, progress=not args.quiet)
+            if args.sequence:
+                summary = fit_recording_sequence(dataset, rec, model, seq_config, args.out, frames=args.frames,
+                                                 overwrite=args.overwrite, progress=not args.quiet,
+                                                 init_results=args.init_results)
+            else:
+                summary = fit_recording(dataset, rec, model, config, args.out, frames=args.frames,
+                                        overwrite=args.overwrite, progress=not args.quiet)
             print(summary.line())
             for frame, why in summary.failed:
                 print(f"  failed {frame}: {why}")

@@ -31,6 +31,7 @@ import scipy.sparse as sp
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 
 from prox_drake.fit.blocks import frame_blocks
+from prox_drake.fit.hessian import row_blocks
 from prox_drake.fit.program import SolveReport
 
 DENSE_LIMIT = 400  # up to this many variables the step QP gets one dense Hessian
@@ -139,12 +140,12 @@ def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight
             H[g, g] += 2.0 * lam * np.maximum(diag[g], floor)
         prog.AddQuadraticCost(H, q, dx, is_convex=True)
     else:
-        for b, r, J in costs:
-            if len(r):
-                prog.AddQuadraticCost(2.0 * J.T @ J, 2.0 * J.T @ r, dx[b.vars], is_convex=True)
-        for g in groups:  # Marquardt damping, one diagonal block per group
-            d = np.maximum(diag[g], floor)
-            prog.AddQuadraticCost(np.diag(2.0 * lam * d), np.zeros(len(g)), dx[g], is_convex=True)
+        # Sequence windows: the blocks and the Marquardt damping summed into one binding per
+        # frame (its own variables, later frames it couples with, the shared shape); the same
+        # QP as one binding per block (hessian.py).
+        for Q, q_blk, v, owner in row_blocks(costs, groups, n, 2.0 * lam * np.maximum(diag, floor)):
+            prog.AddQuadraticCost(Q, q_blk, dx[v], is_convex=True).evaluator().set_description(
+                f"GN model, variable group {owner}")
     prog.AddBoundingBoxConstraint(np.where(np.isfinite(dlo), dlo, -1e20), np.where(np.isfinite(dhi), dhi, 1e20), dx)
     for b, g, G, lo, hi in cons:
         if len(g) == 0:

@@ -1,30 +1,44 @@
 """Sequence fitting: one program over a window of T frames with one shape (imports pydrake via gn).
 
 Decision vector of a window: ``[shape (S) | frame 0 | frame 1 | ...]`` where each frame holds
-its translation, global rotation and body-joint pose (the frame layout without shape).  Every
-per-frame term of the frame program (keypoints, priors, non-penetration rows, contact, depth) is
-bound to its own frame's variables plus the shared shape; temporal terms bind neighbouring
-frames:
+its translation (m, W), global rotation and body-joint pose (axis-angle, rad): the frame
+layout without shape (81 values for ANNY).  Every per-frame term of the frame program's last
+stage (keypoints, priors, joint-limit bounds, non-penetration rows, contact, depth, the
+in-front-of-camera row) is bound to its own frame's variables plus the shared shape
+(``blocks.FrameBlock``); temporal terms bind neighbouring frames:
 
 * ``smooth keypoints``: acceleration of the 3D BODY_25 keypoints,
-  ``w (k_{t-1} - 2 k_t + k_{t+1})`` (m/frame^2);
-* ``smooth pose``: second difference of every pose and translation variable;
-* ``contact static``: body vertices in contact with the scene (scene SDF below 2 cm at both
-  frames, decided at each evaluation, as PROX decides contact) should not move between frames,
-  LEMO's friction idea with contact from the SDF, not a floor plane.
+  ``sqrt(w) (k_{t-1} - 2 k_t + k_{t+1})`` (m/frame^2, world frame);
+* ``smooth pose``: ``sqrt(w)`` times the second difference of every frame variable;
+* ``contact static``: body vertices (feet, gluteus) in contact with the scene (scene SDF
+  below 2 cm at both frames, decided at each evaluation as PROX decides contact) should not
+  move between frames: ``sqrt(w) (v_t - v_{t-1})`` (m) -- LEMO's friction idea, with contact
+  from the scene SDF rather than a floor plane.
 
-Long sequences run in overlapping windows (default 60 frames, 20 overlapping): each window
-starts from per-frame tracking (a full fit of the first frame, then short warm-started fits)
-or from the previous window, its first frames are pinned to the previous window's result
-(so the join is continuous in position and velocity), and frames are taken from a window up
-to the middle of the next overlap.  Frames without a usable detection get no keypoint term and
-are bridged by the temporal terms (initialised by interpolation).
+The window is solved by the Gauss-Newton SQP of ``gn.py`` (one QP cost binding per frame row
+of the banded Hessian, non-penetration rows hard and elastic), with active-set rounds over
+the whole window as the per-frame fit does; ``sequence_program.py`` builds the same window as
+one Drake program with per-frame bindings for SNOPT/IPOPT.
+
+Long sequences run in overlapping windows (``window_plan``; default 100 frames, 30
+overlapping, as LEMO).  Each window starts from per-frame results (``init``) or from tracking
+(a full fit of the first frame, then short warm-started fits), takes the frames it shares
+with the previous window from that window, and pins the first half of the overlap (pose,
+translation) and the shape to the previous window's result, so the join is continuous in
+position, velocity and acceleration: the frames after the join are fitted with the
+acceleration terms reaching into the pinned ones.  A window keeps (outputs) its frames from
+the middle of the overlap with the previous window to the middle of the next overlap.
+Windows are independent programs, so memory is bounded by one window.
+
+Frames without a usable detection (``None``) get no keypoint term but keep the priors and the
+scene terms (non-penetration, contact); the temporal terms bridge them, starting from an
+interpolation of their neighbours.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -52,38 +66,94 @@ class SequenceConfig:
 
     Attributes:
         frame: the per-frame configuration (mode, term settings; its last stage's weights are
-            the sequence program's per-frame weights).
-        window, overlap: window length and overlap in frames.
-        pinned: frames at the start of a window fixed to the previous window's result.
-        keypoint_accel, pose_accel, contact_static: temporal weights.
-        iterations: Gauss-Newton iterations per window; track_iterations: per tracked frame.
-        contact_parts: parts for the contact-static term (LEMO: feet and gluteus).
+            the sequence program's per-frame weights; ``frame.stages`` also drive tracking).
+        window, overlap: window length and overlap in frames (LEMO: 100 and 30).
+        pinned: frames at the start of a window fixed to the previous window's result
+            (None: every frame the previous windows output, i.e. about half the overlap).
+        keypoint_accel: weight of ``smooth keypoints`` (per (m/frame^2)^2).
+        pose_accel: weight of ``smooth pose`` (per rad^2 / m^2 of second difference).
+        contact_static: weight of ``contact static`` (per m^2 of sliding per frame).
+        contact_threshold: SDF value (m) below which a vertex counts as in contact.
+        iterations: Gauss-Newton iterations per window and active-set round; rounds: at most
+            this many active-set rounds (vertices found penetrating are added as rows).
+        track_iterations: Gauss-Newton iterations per tracked frame.
+        contact_parts: parts for the contact-static term (LEMO: feet and gluteus);
+            contact_vertices: their farthest-point sample size.
     """
 
     frame: FitConfig = field(default_factory=FitConfig)
-    window: int = 60
-    overlap: int = 20
-    pinned: int = 2
+    window: int = 100
+    overlap: int = 30
+    pinned: int | None = None
     keypoint_accel: float = 3e4
     pose_accel: float = 30.0
     contact_static: float = 3e3
-    iterations: int = 25
+    contact_threshold: float = 0.02
+    iterations: int = 15
+    rounds: int = 3
     track_iterations: int = 12
     contact_parts: tuple[str, ...] = ("L_Leg", "R_Leg", "gluteus")
+    contact_vertices: int = 200
+
+    def __post_init__(self):
+        if self.window < 3:
+            raise ValueError(f"window must be at least 3 frames, got {self.window}")
+        if self.overlap < 0:
+            raise ValueError(f"overlap must be >= 0, got {self.overlap}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def with_(self, **changes) -> "SequenceConfig":
+        return replace(self, **changes)
 
 
 @dataclass
 class SequenceFit:
-    """Result: per-frame params (None never: missing frames are bridged), reports, timing."""
+    """Result of ``fit_sequence``.
+
+    Attributes:
+        params: (T,) BodyParams, one per frame (missing frames bridged, never None).
+        reports: ((start, end), SolveReport) per window.
+        time: wall seconds in total; missing: indices of frames without a detection.
+        window_of: (T,) index into ``reports`` of the window each frame was taken from.
+    """
 
     params: list[BodyParams]
     reports: list = field(default_factory=list)
     time: float = 0.0
     missing: list[int] = field(default_factory=list)
+    window_of: list[int] = field(default_factory=list)
+
+
+def window_plan(n: int, window: int, overlap: int) -> list[tuple[int, int, int, int]]:
+    """Overlapping windows over ``n`` frames: (start, end, keep_start, keep_end) each.
+
+    Windows are ``window`` frames long (the last one is moved back to end at ``n``, so it
+    overlaps its predecessor by at least ``overlap``); each frame is kept (output) by exactly
+    one window, the boundary lying in the middle of each overlap.
+    """
+    if n <= window:
+        return [(0, n, 0, n)]
+    stride = max(window - min(overlap, window - 1), 1)
+    starts = [0]
+    while starts[-1] + window < n:
+        starts.append(min(starts[-1] + stride, n - window))
+    ends = [s + window for s in starts]
+    # At least one frame of the overlap is kept by the earlier window (the later one pins it).
+    bounds = [0] + [max((starts[k] + ends[k - 1]) // 2, starts[k] + 1) for k in range(1, len(starts))] + [n]
+    return [(s, e, bounds[k], bounds[k + 1]) for k, (s, e) in enumerate(zip(starts, ends))]
 
 
 class _Window:
-    """Index bookkeeping of one window's global vector."""
+    """Index bookkeeping of one window's global vector (see the module docstring).
+
+    Attributes:
+        layout: the frame layout (translation, rotations, free shape) each frame's terms see.
+        frame_size: frame variables per frame (layout size without shape).
+        index: per frame, (layout.size,) global index of every local layout variable.
+        frame_vars: per frame, (frame_size,) global indices of its own variables.
+    """
 
     def __init__(self, model: BodyModel, T_: int, n_shape: int):
         joints = tuple((n, "xyz") for n in model.body_joints)
@@ -92,55 +162,70 @@ class _Window:
         self.n_shape = n_shape
         self.T = T_
         self.size = n_shape + T_ * self.frame_size
-        shape_idx = np.arange(n_shape)
-        self.index = [np.concatenate([n_shape + t * self.frame_size + np.arange(self.frame_size), shape_idx])
-                      for t in range(T_)]
+        self.shape_idx = np.arange(n_shape)
+        self.frame_vars = [n_shape + t * self.frame_size + np.arange(self.frame_size) for t in range(T_)]
+        self.index = [np.concatenate([fv, self.shape_idx]) for fv in self.frame_vars]
 
     def pack(self, params: list[BodyParams]) -> np.ndarray:
         x = np.zeros(self.size)
         for t, p in enumerate(params):
             x[self.index[t]] = self.layout.pack(p)
-        x[: self.n_shape] = params[0].shape  # one shape: the first frame's (they agree)
+        x[: self.n_shape] = params[0].shape  # one shape: the first frame's
         return x
 
     def unpack(self, x: np.ndarray, bases: list[BodyParams]) -> list[BodyParams]:
         return [self.layout.unpack(x[self.index[t]], bases[t]) for t in range(self.T)]
 
 
-def _merge(vars_list, J_list):
-    """Sum Jacobian columns of repeated variables (the shared shape appears in every frame)."""
-    allv = np.concatenate(vars_list)
-    uniq, inv = np.unique(allv, return_inverse=True)
-    J = np.zeros((J_list[0].shape[0], len(uniq)))
-    np.add.at(J.T, inv, np.concatenate(J_list, axis=1).T)
-    return uniq, J
+class _Merged:
+    """Column bookkeeping of a temporal term over several frames' index arrays (the shared
+    shape appears in every frame: its columns are summed)."""
+
+    def __init__(self, index: list[np.ndarray]):
+        allv = np.concatenate(index)
+        self.vars, self._inv = np.unique(allv, return_inverse=True)
+
+    def merge(self, J_list: list[np.ndarray]) -> np.ndarray:
+        J = np.zeros((J_list[0].shape[0], len(self.vars)))
+        np.add.at(J.T, self._inv, np.concatenate(J_list, axis=1).T)
+        return J
 
 
 class KeypointAcceleration:
-    """``smooth keypoints``: w (k_{t-1} - 2 k_t + k_{t+1}), over 3 frames' variables."""
+    """``smooth keypoints``: ``sqrt(w) (k_{t-1} - 2 k_t + k_{t+1})`` over three frames.
+
+    Residuals (75,) in m/frame^2 (BODY_25 keypoints, world frame) times ``sqrt(weight)``;
+    Jacobian (75, len(vars)) over the three frames' variables and the shared shape.
+
+    Attributes:
+        states: three FitStates (frames t-1, t, t+1); index: their global index arrays.
+    """
 
     name = "smooth keypoints"
 
     def __init__(self, states, index, weight):
         self.states, self.index, self.weight = states, index, weight
-        self.vars, _ = _merge(index, [np.zeros((1, len(i))) for i in index])
+        self._m = _Merged(index)
+        self.vars = self._m.vars
 
     def residuals(self, x, with_jacobian=True):
         ks, Js = [], []
         for st, idx, c in zip(self.states, self.index, (1.0, -2.0, 1.0)):
             st.at(x[idx])
             st.want_jacobian = with_jacobian
-            k, J = st.keypoints()
-            st.want_jacobian = True
+            try:
+                k, J = st.keypoints()
+            finally:
+                st.want_jacobian = True
             ks.append(c * k)
             Js.append(c * np.asarray(J).reshape(-1, len(idx)))
         w = np.sqrt(self.weight)
-        _, J = _merge(self.index, Js)
-        return w * sum(ks).reshape(-1), w * J
+        return w * sum(ks).reshape(-1), w * self._m.merge(Js)
 
 
 class PoseAcceleration:
-    """``smooth pose``: w (q_{t-1} - 2 q_t + q_{t+1}) for every frame variable (linear)."""
+    """``smooth pose``: ``sqrt(w) (q_{t-1} - 2 q_t + q_{t+1})`` for every frame variable
+    (translation in m, rotations in rad); linear, residuals (n,), Jacobian (n, 3n)."""
 
     name = "smooth pose"
 
@@ -157,22 +242,32 @@ class PoseAcceleration:
 
 
 class ContactStatic:
-    """``contact static``: w (v_t - v_{t-1}) for vertices within 2 cm of the scene at both frames."""
+    """``contact static``: ``sqrt(w) (v_t - v_{t-1})`` (m, world frame) for the vertices whose
+    scene SDF is below ``threshold`` at both frames (the mask is decided at each evaluation and
+    not differentiated); residuals (3N,), Jacobian (3N, len(vars)).
+
+    Attributes:
+        states, index: two frames' FitStates and global index arrays (t-1, t).
+        points: PointSet of the candidate vertices; sdf: the scene SDF (``query``).
+    """
 
     name = "contact static"
 
     def __init__(self, states, index, points, sdf, weight, threshold=0.02):
         self.states, self.index, self.points, self.sdf = states, index, points, sdf
         self.weight, self.threshold = weight, threshold
-        self.vars, _ = _merge(index, [np.zeros((1, len(i))) for i in index])
+        self._m = _Merged(index)
+        self.vars = self._m.vars
 
     def residuals(self, x, with_jacobian=True):
         vs, Js = [], []
         for st, idx in zip(self.states, self.index):
             st.at(x[idx])
             st.want_jacobian = with_jacobian
-            v, J = st.points(self.points)
-            st.want_jacobian = True
+            try:
+                v, J = st.points(self.points)
+            finally:
+                st.want_jacobian = True
             vs.append(v)
             Js.append(np.asarray(J))
         on = (self.sdf.query(vs[0]) < self.threshold) & (self.sdf.query(vs[1]) < self.threshold)
@@ -180,12 +275,12 @@ class ContactStatic:
         r = (w[:, None] * (vs[1] - vs[0])).reshape(-1)
         J0 = (w[:, None, None] * -Js[0]).reshape(-1, len(self.index[0]))
         J1 = (w[:, None, None] * Js[1]).reshape(-1, len(self.index[1]))
-        _, J = _merge(self.index, [J0, J1])
-        return r, J
+        return r, self._m.merge([J0, J1])
 
 
-def _interpolate_missing(params: list[BodyParams | None]) -> tuple[list[BodyParams], list[int]]:
-    """Fill None entries by linear interpolation of neighbours (ends: nearest)."""
+def interpolate_missing(params: list[BodyParams | None]) -> tuple[list[BodyParams], list[int]]:
+    """Fill None entries by linear interpolation of the nearest known neighbours (ends: the
+    nearest known frame).  Returns (filled list, indices that were None)."""
     have = [i for i, p in enumerate(params) if p is not None]
     if not have:
         raise ValueError("no frame of the window has a usable detection")
@@ -207,8 +302,9 @@ def _interpolate_missing(params: list[BodyParams | None]) -> tuple[list[BodyPara
 
 def track(model: BodyModel, frames: list[FrameData | None], config: FitConfig, start: BodyParams | None = None,
           iterations: int = 12) -> list[BodyParams | None]:
-    """Per-frame initialisation: a full fit of the first good frame (unless ``start``), then
-    each frame warm-started from the previous one with a short last-stage solve."""
+    """Per-frame initialisation: a full fit of the first frame with a detection (unless
+    ``start``, the previous frame's params), then each frame warm-started from the previous
+    one with a short last-stage solve (shape fixed).  None where ``frames`` has None."""
     out: list[BodyParams | None] = []
     prev = start
     last = config.stages[-1]
@@ -227,135 +323,219 @@ def track(model: BodyModel, frames: list[FrameData | None], config: FitConfig, s
     return out
 
 
-def fit_window(model: BodyModel, frames: list[FrameData | None], init: list[BodyParams], cfg: SequenceConfig,
-               pinned: dict[int, BodyParams] | None = None):
-    """Solve one window's sequence program from ``init`` (len T); ``pinned`` frames are fixed."""
+def _placeholder(frames: list[FrameData | None]) -> FrameData:
+    """FrameData for a frame without detection: zero-confidence keypoints, a neighbour's camera
+    and scene (so the priors, scene rows and the in-front-of-camera row still apply)."""
+    ref = next(f for f in frames if f is not None)
+    return FrameData(keypoints=np.zeros((25, 3)), camera=ref.camera, scene=ref.scene, depth_points_W=None,
+                     name="(no detection)")
+
+
+@dataclass
+class WindowProblem:
+    """The blocks of one window's program at one active-set round (plain numpy).
+
+    Attributes:
+        win: index bookkeeping; states: (T,) FitStates; bases: (T,) BodyParams the states
+            keep fixed values from; cost_blocks, con_blocks: blocks over the global vector;
+        lb, ub, x0: bounds and start (size win.size); frame_of: per block, its frame (or
+            the first frame of a temporal block, -1 for the shape prior).
+    """
+
+    win: _Window
+    states: list
+    bases: list
+    cost_blocks: list
+    con_blocks: list
+    lb: np.ndarray
+    ub: np.ndarray
+    x0: np.ndarray
+    cost_frames: list
+    con_frames: list
+
+
+def window_problem(model: BodyModel, frames: list[FrameData | None], init: list[BodyParams], cfg: SequenceConfig,
+                   pinned: dict[int, BodyParams] | None = None, shape: np.ndarray | None = None,
+                   extra: dict[int, np.ndarray] | None = None, x0: np.ndarray | None = None) -> WindowProblem:
+    """Build one window's blocks (see the module docstring).
+
+    Args:
+        frames: (T,) FrameData, None where the frame has no detection.
+        init: (T,) starting BodyParams (no None: interpolate first).
+        pinned: frame index -> BodyParams whose pose and translation are fixed.
+        shape: (S,) fixed shape for the window (None: free, with the shape prior).
+        extra: frame index -> vertex ids found penetrating in an earlier round (rows added).
+        x0: start vector (default: packed ``init``).
+    """
     fc = cfg.frame
     T_ = len(frames)
     win = _Window(model, T_, model.n_shape)
     stage = fc.stages[-1]
     states = [FitState(model, win.layout, init[t]) for t in range(T_)]
-    x0 = win.pack(init)
+    x0 = win.pack(init) if x0 is None else x0.copy()
     lb, ub = np.full(win.size, -np.inf), np.full(win.size, np.inf)
     flb, fub = win.layout.bounds()
     for t in range(T_):
         lb[win.index[t]], ub[win.index[t]] = flb, fub
     for t, p in (pinned or {}).items():
         xi = win.layout.pack(p)[: win.frame_size]
-        lb[win.index[t][: win.frame_size]] = ub[win.index[t][: win.frame_size]] = xi
-        x0[win.index[t][: win.frame_size]] = xi
+        lb[win.frame_vars[t]] = ub[win.frame_vars[t]] = x0[win.frame_vars[t]] = xi
+    if shape is not None:
+        lb[win.shape_idx] = ub[win.shape_idx] = x0[win.shape_idx] = np.asarray(shape, float)
     x0 = np.clip(x0, lb, ub)
-    scene = next((f.scene for f in frames if f is not None and f.scene is not None), None)
+    known = [f for f in frames if f is not None]
+    scene = next((f.scene for f in known if f.scene is not None), None)
     ctx_base: dict = {"upright": True, "depth": None}
-    surface = model.surface_ids
     if fc.uses_scene and scene is not None:
         ctx_base.update(scene_context(model, fc))
-    static_ids = None
+    cost_blocks, con_blocks, cost_frames, con_frames = [], [], [], []
+    if shape is None:
+        shape_prior = T.ShapePrior(win.layout, mean=model.default_shape, std=np.full(model.n_shape, 0.15),
+                                   weight=stage.shape_prior)
+        cost_blocks.append(FrameBlock(shape_prior, states[0], win.index[0]))
+        cost_frames.append(-1)
+    extra = extra or {}
+    for t, data in enumerate(frames):
+        data = _placeholder(frames) if data is None else data
+        ctx = dict(ctx_base)
+        if fc.uses_scene and scene is not None and fc.penetration != "off":
+            p_t = win.layout.unpack(x0[win.index[t]], init[t])
+            ctx["pen_points"] = _screened_penetration_points(model, p_t, scene.sdf, ctx["pen_candidates"], fc,
+                                                             extra.get(t, ()))
+        if fc.uses_depth and data.depth_points_W is not None:
+            ctx.update(depth_context(model, fc, data.depth_points_W))
+        costs, constraints, linear = _stage_terms(model, states[t], win.layout, stage, data, fc, ctx)
+        costs = [c for c in costs if not isinstance(c, T.ShapePrior)]  # one shape prior per window
+        for c in costs:
+            cost_blocks.append(FrameBlock(c, states[t], win.index[t]))
+            cost_frames.append(t)
+        for c in constraints:
+            con_blocks.append(FrameBlock(c, states[t], win.index[t]))
+            con_frames.append(t)
+        for term in linear:
+            A, lo, hi = term.linear()
+            con_blocks.append(LinearBlock(term.name, A, lo, hi, win.index[t][term.variables(win.layout)]))
+            con_frames.append(t)
+    for t in range(1, T_ - 1):
+        tri = [states[t - 1], states[t], states[t + 1]]
+        idx = [win.index[t - 1], win.index[t], win.index[t + 1]]
+        if cfg.keypoint_accel > 0:
+            cost_blocks.append(KeypointAcceleration(tri, idx, cfg.keypoint_accel))
+            cost_frames.append(t - 1)
+        if cfg.pose_accel > 0:
+            cost_blocks.append(PoseAcceleration([win.frame_vars[t - 1], win.frame_vars[t], win.frame_vars[t + 1]],
+                                                cfg.pose_accel))
+            cost_frames.append(t - 1)
     if scene is not None and cfg.contact_static > 0:
-        static_ids = body_samples(model, "static", contact_union(model.contact_sets, list(cfg.contact_parts)), 200)
-    shape_prior = T.ShapePrior(win.layout, mean=model.default_shape, std=np.full(model.n_shape, 0.15),
-                               weight=stage.shape_prior)
+        parts = [p for p in cfg.contact_parts if p in model.contact_sets]
+        ids = body_samples(model, "static", contact_union(model.contact_sets, parts), cfg.contact_vertices)
+        pts = model.vertex_points(ids)
+        for t in range(1, T_):
+            cost_blocks.append(ContactStatic([states[t - 1], states[t]], [win.index[t - 1], win.index[t]], pts,
+                                             scene.sdf, cfg.contact_static, cfg.contact_threshold))
+            cost_frames.append(t - 1)
+    return WindowProblem(win=win, states=states, bases=list(init), cost_blocks=cost_blocks, con_blocks=con_blocks,
+                         lb=lb, ub=ub, x0=x0, cost_frames=cost_frames, con_frames=con_frames)
+
+
+def _penetrating(model: BodyModel, params: BodyParams, sdf, tolerance: float) -> np.ndarray:
+    """Surface vertex ids deeper in the scene than ``tolerance`` + 1 mm."""
+    surface = model.surface_ids
+    d = sdf.query(model.forward(params, vertex_ids=surface).vertices)
+    return surface[d < -tolerance - 1e-3]
+
+
+def fit_window(model: BodyModel, frames: list[FrameData | None], init: list[BodyParams], cfg: SequenceConfig,
+               pinned: dict[int, BodyParams] | None = None, shape: np.ndarray | None = None):
+    """Solve one window's sequence program from ``init`` (T BodyParams, no None).
+
+    ``pinned`` frames keep their pose and translation; ``shape`` (S,) fixes the shape.
+    Returns ((T,) fitted BodyParams, SolveReport of the last round with ``time`` over all
+    rounds and ``rounds``).
+    """
+    fc = cfg.frame
+    scene = next((f.scene for f in frames if f is not None and f.scene is not None), None)
+    check = fc.uses_scene and scene is not None and fc.penetration == "constraint"
     t_start = time.perf_counter()
     extra: dict[int, np.ndarray] = {}
+    x = None
     report = None
-    for _round in range(2):  # active-set rounds over the whole window
-        cost_blocks, con_blocks = [FrameBlock(shape_prior, states[0], win.index[0])], []
-        for t, data in enumerate(frames):
-            if data is None:
-                continue
-            ctx = dict(ctx_base)
-            if fc.uses_scene and scene is not None and fc.penetration != "off":
-                p_t = win.layout.unpack(x0[win.index[t]], init[t])
-                ctx["pen_points"] = _screened_penetration_points(model, p_t, scene.sdf, ctx["pen_candidates"], fc,
-                                                                 extra.get(t, ()))
-            if fc.uses_depth and data.depth_points_W is not None:
-                ctx.update(depth_context(model, fc, data.depth_points_W))
-            costs, constraints, linear = _stage_terms(model, states[t], win.layout, stage, data, fc, ctx)
-            costs = [c for c in costs if not isinstance(c, T.ShapePrior)]  # one shape prior per window
-            cost_blocks += [FrameBlock(c, states[t], win.index[t]) for c in costs]
-            con_blocks += [FrameBlock(c, states[t], win.index[t]) for c in constraints]
-            for term in linear:
-                A, lo, hi = term.linear()
-                con_blocks.append(LinearBlock(term.name, A, lo, hi, win.index[t][term.variables(win.layout)]))
-        for t in range(1, T_ - 1):
-            tri = [states[t - 1], states[t], states[t + 1]]
-            idx = [win.index[t - 1], win.index[t], win.index[t + 1]]
-            cost_blocks.append(KeypointAcceleration(tri, idx, cfg.keypoint_accel))
-            cost_blocks.append(PoseAcceleration([i[: win.frame_size] for i in idx], cfg.pose_accel))
-        if static_ids is not None:
-            pts = model.vertex_points(static_ids)
-            for t in range(1, T_):
-                cost_blocks.append(ContactStatic([states[t - 1], states[t]], [win.index[t - 1], win.index[t]], pts,
-                                                 scene.sdf, cfg.contact_static))
-        groups = [win.index[t] for t in range(T_)]
-        report = solve_blocks(cost_blocks, con_blocks, lb, ub, x0, damping_groups=groups,
-                              max_iterations=cfg.iterations, feasibility=fc.solver.feasibility)
-        x0 = report.x
-        if not (fc.uses_scene and scene is not None and fc.penetration == "constraint"):
+    problem = None
+    for round_ in range(max(cfg.rounds, 1)):  # active-set rounds over the whole window
+        problem = window_problem(model, frames, init, cfg, pinned, shape, extra, x)
+        groups = list(problem.win.index)
+        report = solve_blocks(problem.cost_blocks, problem.con_blocks, problem.lb, problem.ub, problem.x0,
+                              damping_groups=groups, max_iterations=cfg.iterations,
+                              feasibility=fc.solver.feasibility)
+        x = report.x
+        if not check:
             break
+        params = problem.win.unpack(x, init)
         added = False
-        for t in range(T_):
-            p_t = win.layout.unpack(x0[win.index[t]], init[t])
-            d = scene.sdf.query(model.forward(p_t, vertex_ids=surface).vertices)
-            bad = surface[d < -fc.penetration_tolerance - 1e-3]
-            if len(bad):
-                extra[t] = np.union1d(extra.get(t, np.zeros(0, int)), bad)
+        for t, p in enumerate(params):
+            if pinned and t in pinned:
+                continue
+            bad = _penetrating(model, p, scene.sdf, fc.penetration_tolerance)
+            new = np.setdiff1d(bad, extra.get(t, np.zeros(0, int)))
+            if len(new):
+                extra[t] = np.union1d(extra.get(t, np.zeros(0, int)), new)
                 added = True
         if not added:
             break
     report.time = time.perf_counter() - t_start
-    return win.unpack(report.x, init), report
+    report.rounds = round_ + 1
+    return problem.win.unpack(report.x, init), report
+
+
+def seed_window(model: BodyModel, frames: list[FrameData | None], cfg: SequenceConfig,
+                init: list[BodyParams | None] | None, previous: dict[int, BodyParams]) -> list[BodyParams]:
+    """Starting params of one window: the previous window's result where it has one
+    (``previous``: window frame index -> params), else ``init`` (per-frame fits), else
+    tracking from the last frame the previous window gave; None entries interpolated."""
+    T_ = len(frames)
+    seed: list[BodyParams | None] = [previous.get(k) for k in range(T_)]
+    if init is not None:
+        seed = [seed[k] if seed[k] is not None else init[k] for k in range(T_)]
+    else:
+        first = max(previous) + 1 if previous else 0
+        start = previous[first - 1] if previous else None
+        seed[first:] = track(model, frames[first:], cfg.frame, start=start, iterations=cfg.track_iterations)
+    filled, _ = interpolate_missing(seed)
+    return filled
 
 
 def fit_sequence(model: BodyModel, frames: list[FrameData | None], cfg: SequenceConfig | None = None,
                  init: list[BodyParams | None] | None = None, progress=None) -> SequenceFit:
-    """Fit a whole sequence in overlapping windows (see module docstring).
+    """Fit a whole sequence in overlapping windows (see the module docstring), in memory.
 
     Args:
         frames: one FrameData per frame, None where the frame has no usable detection.
-        init: per-frame starting params (e.g. per-frame fits); default: tracking.
+        init: per-frame starting params (e.g. per-frame fits; None entries bridged); default:
+            tracking.
         progress: optional callable(done_frames, total_frames).
     """
     cfg = cfg or SequenceConfig()
     t0 = time.perf_counter()
     n = len(frames)
     result: list[BodyParams | None] = [None] * n
-    reports = []
-    stride = max(cfg.window - cfg.overlap, 1)
-    start = 0
-    prev_params: list[BodyParams] | None = None
-    prev_start = 0
-    while start < n:
-        end = min(start + cfg.window, n)
-        if end - start < 3 and start > 0:  # too short to stand alone: extend the previous window
-            start = max(end - 3, 0)
-        window_frames = frames[start:end]
-        if init is not None:
-            seed = list(init[start:end])
-        else:
-            first = None
-            if prev_params is not None:
-                first = prev_params[start - prev_start]
-            seed = track(model, window_frames, cfg.frame, start=first, iterations=cfg.track_iterations)
-        pinned = {}
-        if prev_params is not None:
-            for k in range(min(cfg.pinned, end - start)):
-                seed[k] = prev_params[start - prev_start + k]
-                pinned[k] = prev_params[start - prev_start + k]
-            for k in range(end - start):  # overlap frames start from the previous window
-                if start + k < prev_start + len(prev_params):
-                    seed[k] = prev_params[start - prev_start + k]
-        seed, _ = _interpolate_missing(seed)
-        params, report = fit_window(model, window_frames, seed, cfg, pinned)
-        reports.append(((start, end), report))
-        keep_from = 0 if prev_params is None else (cfg.overlap // 2)
-        for k in range(keep_from, end - start):
-            result[start + k] = params[k]
+    reports, window_of = [], [0] * n
+    shape = None
+    for k, (s, e, keep_s, keep_e) in enumerate(window_plan(n, cfg.window, cfg.overlap)):
+        previous = {i - s: result[i] for i in range(s, e) if result[i] is not None}
+        n_pin = keep_s - s if cfg.pinned is None else min(cfg.pinned, keep_s - s)
+        pinned = {i: previous[i] for i in range(n_pin) if i in previous}
+        seed = seed_window(model, frames[s:e], cfg, None if init is None else init[s:e], previous)
+        params, report = fit_window(model, frames[s:e], seed, cfg, pinned, shape)
+        reports.append(((s, e), report))
+        shape = params[0].shape.copy()  # one shape for the sequence: the first window's
+        for i in range(keep_s, keep_e):
+            result[i] = params[i - s]
+            window_of[i] = k
+        # The next window takes its overlap frames from this one (pins and seeds).
+        for i in range(keep_e, e):
+            result[i] = params[i - s]
         if progress is not None:
-            progress(end, n)
-        if end >= n:
-            break
-        prev_params, prev_start = params, start
-        start += stride
+            progress(keep_e, n)
     missing = [i for i, f in enumerate(frames) if f is None]
-    return SequenceFit(params=result, reports=reports, time=time.perf_counter() - t0, missing=missing)
+    return SequenceFit(params=result, reports=reports, time=time.perf_counter() - t0, missing=missing,
+                       window_of=window_of)

@@ -1,0 +1,156 @@
+"""A sequence window as one Drake ``MathematicalProgram`` for SNOPT/IPOPT (imports pydrake).
+
+The reference-solver counterpart of ``sequence.fit_window``: the same blocks
+(``sequence.window_problem``) become one named binding each, over exactly the variables the
+block uses (a frame's 81 pose/translation values plus the shared shape for a frame term; two
+or three frames for a temporal term), so SNOPT and IPOPT see the block sparsity of the
+window's Jacobian.  Bindings are named ``"<term> [frame t]"`` (temporal terms: the first frame
+they touch), the bounds ``"joint limits [frame t]"`` and ``"shape bounds"``.
+
+Not tuned for speed: the Gauss-Newton path is the production solver (measured in
+``benchmarks/bench_sequence.py``); this exists to cross-check it and to run the reference
+solvers on small windows.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.solvers import CommonSolverOption, IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions
+
+from prox_drake.fit.blocks import LinearBlock
+from prox_drake.fit.program import SolveReport
+from prox_drake.fit.sequence import WindowProblem
+
+
+@dataclass
+class WindowProgram:
+    """A built window program.
+
+    Attributes:
+        prog: the MathematicalProgram; x: its (win.size,) decision variables (window order).
+        problem: the blocks it was built from; costs / constraints: (block, binding) pairs.
+    """
+
+    prog: MathematicalProgram
+    x: np.ndarray
+    problem: WindowProblem
+    costs: list = field(default_factory=list)
+    constraints: list = field(default_factory=list)
+
+
+def _split(z):
+    if z.dtype == object:
+        return ExtractValue(z).reshape(-1), ExtractGradient(z)
+    return np.asarray(z, dtype=float), None
+
+
+def _cost_function(block, size: int):
+    """``|r|^2`` of a block over its variables, gradient ``2 r^T J`` through Drake's seed."""
+    x = np.zeros(size)
+
+    def f(z):
+        v, seed = _split(z)
+        x[block.vars] = v
+        r, J = block.residuals(x, with_jacobian=seed is not None)
+        if seed is None:
+            return float(r @ r)
+        return AutoDiffXd(float(r @ r), (2.0 * r @ J) @ seed)
+
+    return f
+
+
+def _constraint_function(block, size: int):
+    x = np.zeros(size)
+
+    def f(z):
+        v, seed = _split(z)
+        x[block.vars] = v
+        g, G = block.values(x, with_jacobian=seed is not None)
+        if seed is None:
+            return g
+        return InitializeAutoDiff(g, G @ seed)
+
+    return f
+
+
+def build_window_program(problem: WindowProblem) -> WindowProgram:
+    """One binding per block of ``problem`` (see the module docstring)."""
+    win = problem.win
+    prog = MathematicalProgram()
+    x = prog.NewContinuousVariables(win.size, "x")
+    out = WindowProgram(prog=prog, x=x, problem=problem)
+    lb, ub = problem.lb, problem.ub
+    groups = [("shape bounds", win.shape_idx)] + [(f"joint limits [frame {t}]", v) for t, v in
+                                                   enumerate(win.frame_vars)]
+    for name, idx in groups:
+        idx = idx[np.isfinite(lb[idx]) | np.isfinite(ub[idx])]
+        if len(idx):
+            prog.AddBoundingBoxConstraint(lb[idx], ub[idx], x[idx]).evaluator().set_description(name)
+    for block, t in zip(problem.cost_blocks, problem.cost_frames):
+        b = prog.AddCost(_cost_function(block, win.size), x[block.vars])
+        b.evaluator().set_description(f"{block.name} [frame {t}]" if t >= 0 else block.name)
+        out.costs.append((block, b))
+    for block, t in zip(problem.con_blocks, problem.con_frames):
+        lo, hi = block.bounds()
+        if isinstance(block, LinearBlock):
+            b = prog.AddLinearConstraint(block.A, lo, hi, x[block.vars])
+        else:
+            b = prog.AddConstraint(_constraint_function(block, win.size), lo, hi, x[block.vars])
+        b.evaluator().set_description(f"{block.name} [frame {t}]")
+        out.constraints.append((block, b))
+    return out
+
+
+def solve_window_program(wp: WindowProgram, x0: np.ndarray | None = None, solver: str = "ipopt",
+                         options: dict | None = None, feasibility: float = 1e-4) -> SolveReport:
+    """Solve with IPOPT (default; measured better than SNOPT on thousands of variables) or
+    SNOPT from ``x0`` (default: the problem's start); report cost per term and violations."""
+    x0 = wp.problem.x0 if x0 is None else np.asarray(x0, float)
+    opts = SolverOptions()
+    if solver == "snopt":
+        s = SnoptSolver()
+        defaults = {"Major optimality tolerance": 1e-4, "Major feasibility tolerance": 1e-5,
+                    "Major iterations limit": 300, "Iterations limit": 100000}
+    elif solver == "ipopt":
+        s = IpoptSolver()
+        defaults = {"max_iter": 300, "tol": 1e-4, "constr_viol_tol": 1e-5, "print_level": 0}
+    else:
+        raise ValueError(f"unknown solver {solver!r} (snopt or ipopt)")
+    defaults.update(options or {})
+    for key, value in defaults.items():
+        opts.SetOption(s.solver_id(), key, value)
+    fd, log = tempfile.mkstemp(prefix=f"{solver}_window_", suffix=".log")
+    os.close(fd)
+    opts.SetOption(CommonSolverOption.kPrintFileName, log)
+    t0 = time.perf_counter()
+    try:
+        result = s.Solve(wp.prog, x0, opts)
+    finally:
+        os.unlink(log)
+    elapsed = time.perf_counter() - t0
+    x = result.GetSolution(wp.x)
+    status = (f"SNOPT info {result.get_solver_details().info}" if solver == "snopt"
+              else result.get_solver_details().ConvertStatusToString())
+    cost_terms: dict = {}
+    for block, _ in wp.costs:
+        r, _ = block.residuals(x, with_jacobian=False)
+        cost_terms[block.name] = cost_terms.get(block.name, 0.0) + float(r @ r)
+    lb, ub = wp.problem.lb, wp.problem.ub
+    worst = float(max(np.max(np.where(np.isfinite(lb), lb - x, 0.0), initial=0.0),
+                      np.max(np.where(np.isfinite(ub), x - ub, 0.0), initial=0.0)))
+    violated = ["joint limits"] if worst > feasibility else []
+    for block, b in wp.constraints:
+        g, _ = block.values(x, with_jacobian=False)
+        lo, hi = block.bounds()
+        v = float(max(np.max(lo - g, initial=0.0), np.max(g - hi, initial=0.0)))
+        worst = max(worst, v)
+        if v > feasibility:
+            violated.append(b.evaluator().get_description())
+    return SolveReport(x=x, success=bool(result.is_success()), status=status, solver=solver, iterations=-1,
+                       time=elapsed, cost_terms=cost_terms, max_violation=worst, violated=violated)

@@ -1,0 +1,298 @@
+"""Sequence fitting: temporal-term Jacobians, window plan, banded GN Hessian, a known-answer window
+with a missing frame, the SNOPT/IPOPT window program, and the resumable driver / CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from prox_drake.body import FitLayout, LayoutSpec, load_body_model
+from prox_drake.fit import sequence as S
+from prox_drake.fit.config import FitConfig, SolverConfig
+from prox_drake.fit.hessian import row_blocks
+from prox_drake.fit.state import FitState
+from prox_drake.io import FrameResult, ProxDataset, read_frame_result, result_done, write_frame_result
+
+REPO = Path(__file__).resolve().parent.parent
+SEED = 7  # synthetic data seed of this module
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_body_model("anny")
+
+
+# ----------------------------------------------------------------------------- Jacobians
+def _window_states(model, rng, n_frames):
+    win = S._Window(model, n_frames, model.n_shape)
+    base = model.rest_params()
+    states = [FitState(model, win.layout, base) for _ in range(n_frames)]
+    x = np.zeros(win.size)
+    x[: model.n_shape] = model.default_shape
+    for t in range(n_frames):
+        fv = win.frame_vars[t]
+        x[fv] = 0.15 * rng.standard_normal(len(fv))
+        x[fv[:3]] = [0.1 * t, 2.0, 0.9]  # translation: walking along x
+    return win, states, x
+
+
+def _check_jacobian(block, x, fd, rtol=2e-4):
+    r, J = block.residuals(x)
+    assert J.shape == (len(r), len(block.vars))
+
+    def f(v):
+        xx = x.copy()
+        xx[block.vars] = v
+        return block.residuals(xx, with_jacobian=False)[0]
+
+    num = fd(f, x[block.vars].copy(), np.full(len(block.vars), 1e-6))
+    scale = max(np.abs(num).max(), 1e-9)
+    assert np.abs(J - num).max() <= rtol * scale, np.abs(J - num).max() / scale
+    return r, J
+
+
+def test_keypoint_acceleration_jacobian(model, fd):
+    rng = np.random.default_rng(0)
+    win, states, x = _window_states(model, rng, 3)
+    term = S.KeypointAcceleration(states, win.index, weight=4.0)
+    r, J = _check_jacobian(term, x, fd)
+    assert r.shape == (75,) and len(term.vars) == win.size  # three frames and the shared shape
+    k = [model.forward(win.layout.unpack(x[i], model.rest_params())).keypoints for i in win.index]
+    np.testing.assert_allclose(r, 2.0 * (k[0] - 2 * k[1] + k[2]).reshape(-1), atol=1e-9)
+
+
+def test_pose_acceleration_jacobian(fd, model):
+    rng = np.random.default_rng(1)
+    win, states, x = _window_states(model, rng, 3)
+    term = S.PoseAcceleration(win.frame_vars, weight=9.0)
+    r, _ = _check_jacobian(term, x, fd)
+    a, b, c = (x[v] for v in win.frame_vars)
+    np.testing.assert_allclose(r, 3.0 * (a - 2 * b + c))
+    same = x.copy()
+    velocity = rng.standard_normal(win.frame_size)
+    for t, v in enumerate(win.frame_vars):  # constant velocity has no acceleration
+        same[v] = x[win.frame_vars[0]] + t * velocity
+    assert np.allclose(term.residuals(same)[0], 0.0, atol=1e-12)
+
+
+class _PlaneSDF:
+    """Signed distance above the plane z = h (m)."""
+
+    def __init__(self, h):
+        self.h = h
+
+    def query(self, p, with_gradient=False):
+        d = np.asarray(p)[:, 2] - self.h
+        return (d, np.tile([0.0, 0.0, 1.0], (len(d), 1))) if with_gradient else d
+
+
+def test_contact_static_jacobian_and_mask(model, fd):
+    rng = np.random.default_rng(2)
+    win, states, x = _window_states(model, rng, 2)
+    x[win.frame_vars[1]] = x[win.frame_vars[0]] + 0.01 * rng.standard_normal(win.frame_size)  # a small move
+    ids = model.contact_sets["L_Leg"][:40]
+    pts = model.vertex_points(ids)
+    v0 = model.forward(win.layout.unpack(x[win.index[0]], model.rest_params()), vertex_ids=ids).vertices
+    # Plane just below the lowest foot vertex: the low vertices are in contact, the rest not.
+    plane = _PlaneSDF(v0[:, 2].min() - 0.005)
+    term = S.ContactStatic(states, win.index, pts, plane, weight=25.0, threshold=0.02)
+    r, J = _check_jacobian(term, x, fd)
+    rows = np.abs(r.reshape(-1, 3)).sum(axis=1) > 0
+    v1 = model.forward(win.layout.unpack(x[win.index[1]], model.rest_params()), vertex_ids=ids).vertices
+    on = (plane.query(v0) < 0.02) & (plane.query(v1) < 0.02)
+    assert 0 < on.sum() < len(ids) and np.array_equal(rows, on)
+    np.testing.assert_allclose(r.reshape(-1, 3)[on], 5.0 * (v1 - v0)[on], atol=1e-9)
+    far = S.ContactStatic(states, win.index, pts, _PlaneSDF(-10.0), weight=25.0)  # nothing within 2 cm
+    r_far, J_far = far.residuals(x)
+    assert not r_far.any() and not J_far.any()
+
+
+# ----------------------------------------------------------------------------- windows, Hessian
+@pytest.mark.parametrize("n,window,overlap", [(10, 100, 30), (100, 100, 30), (101, 100, 30), (240, 100, 30),
+                                              (61, 20, 6), (7, 3, 1)])
+def test_window_plan_covers_each_frame_once(n, window, overlap):
+    plan = S.window_plan(n, window, overlap)
+    kept = np.concatenate([np.arange(ks, ke) for _, _, ks, ke in plan])
+    assert np.array_equal(kept, np.arange(n))  # each frame kept by exactly one window, in order
+    for k, (s, e, ks, ke) in enumerate(plan):
+        assert e - s == min(window, n) and s <= ks < ke <= e
+        if k:
+            s0, e0, _, ke0 = plan[k - 1]
+            assert e0 - s >= min(overlap, window - 1)  # neighbours overlap at least as asked
+            assert ks == ke0 and s < ks <= e0  # the join lies inside the overlap
+
+
+def test_row_blocks_equal_the_summed_hessian():
+    rng = np.random.default_rng(3)
+    n_shape, fs, T_ = 2, 4, 5
+    n = n_shape + fs * T_
+    groups = [np.concatenate([n_shape + t * fs + np.arange(fs), np.arange(n_shape)]) for t in range(T_)]
+
+    class B:
+        def __init__(self, v):
+            self.vars = np.asarray(v)
+
+    costs = []
+    for t in range(T_):
+        v = groups[t] if t % 2 else groups[t][:3]
+        costs.append((B(v), rng.standard_normal(6), rng.standard_normal((6, len(v)))))
+    for t in range(1, T_ - 1):
+        v = np.unique(np.concatenate(groups[t - 1:t + 2]))
+        costs.append((B(v), rng.standard_normal(5), rng.standard_normal((5, len(v)))))
+    damping = rng.uniform(0.1, 1.0, n)
+    H, g = np.zeros((n, n)), np.zeros(n)
+    for b, r, J in costs:
+        H[np.ix_(b.vars, b.vars)] += 2 * J.T @ J
+        g[b.vars] += 2 * J.T @ r
+    for grp in groups:
+        H[grp, grp] += damping[grp]
+    Hs, gs = np.zeros((n, n)), np.zeros(n)
+    blocks = row_blocks(costs, groups, n, damping)
+    assert len(blocks) == T_ + 1  # one per frame and one for the shared shape
+    for Q, q, v, _ in blocks:
+        Hs[np.ix_(v, v)] += Q
+        gs[v] += q
+    np.testing.assert_allclose(Hs, H, atol=1e-10)
+    np.testing.assert_allclose(gs, g, atol=1e-10)
+
+
+# ----------------------------------------------------------------------------- synthetic sequence
+@pytest.fixture(scope="module")
+def walk(tmp_path_factory, model):
+    from prox_drake.fit.run import frame_data, load_scene_for
+    from prox_drake.synth.generate import SynthConfig, generate
+
+    root = tmp_path_factory.mktemp("walk")
+    generate(SynthConfig.quick(root, seed=SEED, scenes=("open_area",), frames=0, sequences=("walk",),
+                               sequence_frames=8, image_scale=0.05, depth=False, progress=False))
+    ds = ProxDataset(root)
+    rec = ds.recordings()[0]
+    frames = ds.frames(rec)
+    cfg = FitConfig(mode="prox", solver=SolverConfig(name="gn"))
+    scene_name = ds.scene_of(rec)
+    scene = load_scene_for(ds, scene_name, False)
+    data = [frame_data(ds, rec, f, ds.camera(scene_name), scene, cfg) for f in frames]
+    gts = [np.load(root / "ground_truth" / rec / f"{f}.npz") for f in frames]
+    rng = np.random.default_rng(0)
+    init = []
+    for g in gts:  # ground truth + noise: a bad per-frame start
+        p = model.rest_params()
+        p.shape = g["param_shape"].copy()
+        p.pose = g["param_pose"] + 0.08 * rng.standard_normal(g["param_pose"].shape)
+        p.global_rotation = g["param_global_rotation"].copy()
+        p.translation = g["param_translation"] + 0.04 * rng.standard_normal(3)
+        init.append(p)
+    return {"ds": ds, "rec": rec, "frames": frames, "cfg": cfg, "data": data, "scene": scene, "init": init,
+            "gt_kp": np.stack([g["keypoints"] for g in gts])}
+
+
+def _kp(model, params):
+    return np.stack([model.forward(p).keypoints for p in params])
+
+
+def _jitter(K):
+    return float(np.mean(np.linalg.norm(K[2:] - 2 * K[1:-1] + K[:-2], axis=-1))) * 30.0**2
+
+
+def test_window_fit_recovers_the_walk_and_bridges_a_missing_frame(model, walk):
+    data = list(walk["data"][:6])
+    data[3] = None  # no detection
+    cfg = S.SequenceConfig(frame=walk["cfg"], window=6, iterations=5, rounds=2)
+    fit = S.fit_sequence(model, data, cfg, init=walk["init"][:6])
+    assert fit.missing == [3] and len(fit.params) == 6 and all(p is not None for p in fit.params)
+    gt, k0, k1 = walk["gt_kp"][:6], _kp(model, walk["init"][:6]), _kp(model, fit.params)
+    err0 = np.linalg.norm(k0 - gt, axis=-1).mean(axis=1)
+    err1 = np.linalg.norm(k1 - gt, axis=-1).mean(axis=1)
+    assert err1.mean() < 0.6 * err0.mean() and err1.mean() < 0.08  # PJE well below the start's
+    assert err1[3] < 0.08  # the bridged frame lands near the truth
+    assert _jitter(k1) < 0.1 * _jitter(k0) and _jitter(k1) < 3 * _jitter(gt)
+    sdf = walk["scene"].sdf
+    for p in fit.params:  # non-penetration holds on every frame, the bridged one included
+        assert sdf.query(model.forward(p, vertex_ids=model.surface_ids).vertices).min() > -0.01
+    shapes = np.stack([p.shape for p in fit.params])
+    assert np.allclose(shapes, shapes[0])  # one shape
+
+
+def test_window_program_for_reference_solvers(model, walk):
+    from prox_drake.fit.sequence_program import build_window_program, solve_window_program
+
+    cfg = S.SequenceConfig(frame=walk["cfg"])
+    problem = S.window_problem(model, walk["data"][:3], walk["init"][:3], cfg)
+    wp = build_window_program(problem)
+    names = [b.evaluator().get_description() for b in wp.prog.GetAllCosts()]
+    names += [b.evaluator().get_description() for b in wp.prog.GetAllConstraints()]
+    assert all(names) and "E_J keypoints [frame 2]" in names and "smooth keypoints [frame 0]" in names
+    assert "contact static [frame 1]" in names and "penetration [frame 0]" in names
+    assert "joint limits [frame 1]" in names and "prior shape" in names
+    per_frame = [b for b in wp.prog.GetAllCosts() if b.evaluator().get_description() == "E_J keypoints [frame 1]"]
+    assert len(per_frame) == 1 and len(per_frame[0].variables()) == problem.win.layout.size  # frame 1 + shape
+    f0 = sum(float(r @ r) for r, _ in (b.residuals(problem.x0) for b in problem.cost_blocks))
+    report = solve_window_program(wp, solver="snopt", options={"Major iterations limit": 5})
+    assert report.solver == "snopt" and report.x.shape == (problem.win.size,)
+    assert sum(report.cost_terms.values()) < 0.5 * f0 and report.max_violation < 1e-3
+
+
+def _write_init(model, out, rec, frames, params):
+    for f, p in zip(frames, params):
+        o = model.forward(p)
+        write_frame_result(out, rec, f, FrameResult(vertices=o.vertices, joints=o.joints, keypoints=o.keypoints,
+                                                    params=p.as_dict(), model=model.name))
+
+
+def test_driver_writes_every_frame_and_resumes(model, walk, tmp_path):
+    from prox_drake.fit.run_sequence import fit_recording_sequence
+
+    ds, rec, frames = walk["ds"], walk["rec"], walk["frames"]
+    init_dir = tmp_path / "init"
+    _write_init(model, init_dir, rec, frames[:2] + frames[3:], walk["init"][:2] + walk["init"][3:])  # frame 2: none
+    path = ds.keypoints_path(rec, frames[5])  # frame 5: nobody detected
+    original = path.read_text()
+    doc = json.loads(original)
+    doc["people"] = []
+    path.write_text(json.dumps(doc))
+    try:
+        cfg = S.SequenceConfig(frame=walk["cfg"], window=5, overlap=2, iterations=2, rounds=1)
+        out = tmp_path / "out"
+        s1 = fit_recording_sequence(ds, rec, model, cfg, out, progress=False, init_results=init_dir)
+        assert sorted(s1.fitted) == frames and s1.windows == [(0, 5), (3, 8)] and not s1.failed
+        assert [f for f, _ in s1.bridged] == [frames[5]]
+        r5 = read_frame_result(out, rec, frames[5])
+        assert r5.metadata["bridged"] is True and r5.metadata["sequence"] is True and r5.metadata["window"] == "3:8"
+        assert read_frame_result(out, rec, frames[0]).metadata["bridged"] is False
+        config = json.loads((out / rec / "config.json").read_text())
+        assert config["sequence"]["window"] == 5 and config["fit"]["mode"] == "prox"
+        first = {f: read_frame_result(out, rec, f) for f in frames}
+        assert np.allclose(first[frames[0]].params["shape"], first[frames[7]].params["shape"])
+        again = fit_recording_sequence(ds, rec, model, cfg, out, progress=False, init_results=init_dir)
+        assert again.fitted == [] and sorted(again.done_before) == frames and again.windows_skipped == 2
+        # Lose the second window's frames (as a crash would): only that window is refitted, and it
+        # continues from the first window's frames on disk.
+        for f in frames[4:]:
+            (out / rec / "results" / f / "000.npz").unlink()
+        third = fit_recording_sequence(ds, rec, model, cfg, out, progress=False, init_results=init_dir)
+        assert third.windows == [(3, 8)] and sorted(third.fitted) == frames[4:] and third.windows_skipped == 1
+        assert read_frame_result(out, rec, frames[0]).time == first[frames[0]].time  # not redone
+        assert all(result_done(out, rec, f) for f in frames)
+        assert np.allclose(read_frame_result(out, rec, frames[6]).params["shape"], first[frames[0]].params["shape"])
+    finally:
+        path.write_text(original)
+
+
+def test_fit_program_sequence_flag(model, walk, tmp_path):
+    ds, rec, frames = walk["ds"], walk["rec"], walk["frames"]
+    init_dir = tmp_path / "init"
+    _write_init(model, init_dir, rec, frames[:3], walk["init"][:3])
+    out = tmp_path / "out"
+    cmd = [sys.executable, str(REPO / "programs" / "fit.py"), "--dataset", str(ds.root), "--recording", rec,
+           "--solver", "gn", "--sequence", "--frames", "0:3", "--window", "3", "--init-results", str(init_dir),
+           "--out", str(out), "--quiet"]
+    run = subprocess.run(cmd, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert "3 fitted" in run.stdout and all(result_done(out, rec, f) for f in frames[:3])
+    again = subprocess.run(cmd, capture_output=True, text=True)
+    assert again.returncode == 0 and "3 already done" in again.stdout
