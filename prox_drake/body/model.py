@@ -123,6 +123,16 @@ class BodyModel:
     default_shape: np.ndarray
     contact_sets: dict[str, np.ndarray]
     surface_ids: np.ndarray
+    # Fit-facing facts every backend sets: the ball joints of a body fit (names), in-line
+    # segments that may twist only (names, may be empty), the body-frame unit directions of
+    # the subject's left, forward (facing) and up, and skeleton spheres for self-penetration
+    # (a ``spheres.SphereSet``, or None when the backend has none).
+    body_joints: tuple[str, ...] = ()
+    twist_segments: tuple[str, ...] = ()
+    body_left: np.ndarray
+    body_forward: np.ndarray
+    body_up: np.ndarray
+    spheres = None
 
     def _setup_tree(self) -> None:
         self.parents = np.asarray(self.parents, dtype=int)
@@ -149,6 +159,19 @@ class BodyModel:
             return self.joint_names.index(name)
         except ValueError:
             raise KeyError(f"{self.name} has no joint named {name!r}") from None
+
+    def root_offset(self, shape) -> np.ndarray:
+        """(3,) position of the root joint -- the point the global rotation turns about -- in
+        the body's output frame at zero translation, for a shape (or a ``BodyParams``).
+
+        For any global rotation R and translation t the root joint sits at ``t + root_offset``
+        and a point y of the rest-pose output (R = I, t = 0) goes to
+        ``R (y - root_offset) + root_offset + t``.  ANNY: zeros (the root joint is the body
+        origin); SMPL-X: the pelvis joint J_0(beta).
+        """
+        if isinstance(shape, BodyParams):
+            shape = shape.shape
+        return np.array(self.identity(np.asarray(shape, float)).rest.c, dtype=float)
 
     def rest_params(self, shape: np.ndarray | None = None) -> BodyParams:
         """Rest pose (all joints at identity) with the default or given shape."""

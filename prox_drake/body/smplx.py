@@ -481,6 +481,13 @@ class SmplxModel(BodyModel):
         self.shape_names = tuple(f"beta{i}" for i in range(self.n_betas))
         self.surface_ids = np.arange(N_VERTICES)
         self.joint_limits = smplx_joint_limits()
+        # The fit's ball joints: the 21 body joints after the pelvis, the ones PROX optimises
+        # (VPoser's 63-dim body pose); SMPL-X has no in-line twist segments.
+        self.body_joints = BODY_JOINT_NAMES
+        self.twist_segments = ()
+        # Body-frame directions (SMPL-X's canonical frame): left +X, forward (facing) +Z, up +Y.
+        self.body_left, self.body_forward, self.body_up = np.eye(3)[0], np.eye(3)[2], np.eye(3)[1]
+        self.spheres = None  # no skeleton spheres: frame.py skips self-penetration
         self._setup_tree()
         self._keypoints: CorrectivePointSet | None = None
         self._hand_keypoints: dict[str, CorrectivePointSet] = {}
@@ -516,6 +523,15 @@ class SmplxModel(BodyModel):
         )
         dcoeffs = np.vstack([np.eye(S), np.zeros((self.n_expression, S))])
         return Identity(shape=shape.copy(), coeffs=coeffs, dcoeffs=dcoeffs, rest=rest)
+
+    def root_offset(self, shape, expression: np.ndarray | None = None) -> np.ndarray:
+        """(3,) the pelvis joint J_0(beta, psi): the centre of the global rotation, where the
+        root joint sits at zero translation (see ``BodyModel.root_offset``).  A ``BodyParams``
+        may be passed for ``shape``; its ``extra["expression"]`` is then used."""
+        if isinstance(shape, BodyParams):
+            expression = shape.extra.get("expression") if expression is None else expression
+            shape = shape.shape
+        return np.array(self.identity(shape, expression).rest.c, dtype=float)
 
     def rest_vertices(self, shape: np.ndarray, expression: np.ndarray | None = None) -> np.ndarray:
         """(V, 3) unposed vertices ``v_template + shapedirs beta + exprdirs psi`` (no correctives)."""
