@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from prox_drake.body import BODY25_NAMES, default_layout_spec, FitLayout, load_body_model
+from prox_drake.body import BODY25_NAMES, FitLayout, default_layout_spec, load_body_model
 from prox_drake.body.smplx import BODY_JOINT_NAMES, SmplxModel
 from prox_drake.body.smplx_synthetic import write_fake_smplx
 from prox_drake.camera import Camera
@@ -68,6 +68,11 @@ def _standing(model: SmplxModel):
     p.translation = np.array([0.1, 0.2, 1.0])
     p.translation[2] -= model.forward(p).vertices[:, 2].min() - 0.002
     return p
+
+
+def model_faces(path) -> np.ndarray:
+    with np.load(path) as data:
+        return data["f"]
 
 
 def _observe(model, params, camera):
@@ -213,7 +218,8 @@ def test_fit_program_with_smplx_on_a_synthetic_dataset(model_file, tmp_path):
     ground truth is ANNY, but the fit only reads the 2D keypoints, camera and scene)."""
     root = tmp_path / "syn"
     subprocess.run([sys.executable, str(REPO / "programs" / "make_synthetic.py"), "--out", str(root), "--seed", "11",
-                    "--quick", "--frames", "1", "--no-progress"], check=True, stdout=subprocess.DEVNULL)
+                    "--quick", "--frames", "1", "--no-depth", "--sdf-dim", "32", "--no-progress"],
+                   check=True, stdout=subprocess.DEVNULL)
     ds = ProxDataset(root)
     rec = ds.recordings()[0]
     frame = ds.frames(rec)[0]
@@ -233,3 +239,13 @@ def test_fit_program_with_smplx_on_a_synthetic_dataset(model_file, tmp_path):
     seen = kp[:, 2] > 0.3
     print(f"\nprogram fit: median reprojection {np.median(np.linalg.norm(uv - kp[:, :2], axis=1)[seen]):.2f} px")
     assert np.median(np.linalg.norm(uv - kp[:, :2], axis=1)[seen]) < 15.0
+    # The review loads SMPL-X results without the model file (faces come with the result) and
+    # draws the ANNY ground truth with its own faces.
+    from prox_drake.viz.meshcat_view import static_html
+    from prox_drake.viz.review import load_review
+
+    review = load_review(out / rec, gt=True)
+    assert review.faces.shape == model_faces(model_file).shape and review.gt_faces is not None
+    assert len(review.frames[0].gt_vertices) != len(review.frames[0].vertices)
+    html, stats = static_html(review, scene_faces=2000)
+    assert stats.n_frames == 1 and len(html) > 1000

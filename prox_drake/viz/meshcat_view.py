@@ -200,6 +200,13 @@ def publish_review(meshcat: Meshcat, review: Review, body_faces: int = 2500, sce
         cf = review.compare_faces if review.compare_faces is not None else review.faces
         dec_cmp = dec if len(first.compare_vertices) == len(first.vertices) else \
             ClusterDecimation.from_mesh(first.compare_vertices, cf, body_faces or len(cf))
+    dec_gt = dec
+    if first.gt_vertices is not None and len(first.gt_vertices) != len(first.vertices):
+        gf = getattr(review, "gt_faces", None)
+        if gf is None:
+            raise ValueError(f"the ground truth has {len(first.gt_vertices)} vertices and the fit "
+                             f"{len(first.vertices)}: the review needs gt_faces")
+        dec_gt = ClusterDecimation.from_mesh(first.gt_vertices, gf, body_faces or len(gf))
     cmp_contact = (review.contact_mask if first.compare_vertices is not None
                    and len(first.compare_vertices) == len(review.contact_mask)
                    else np.zeros(0 if first.compare_vertices is None else len(first.compare_vertices), bool))
@@ -213,7 +220,7 @@ def publish_review(meshcat: Meshcat, review: Review, body_faces: int = 2500, sce
         contact_frames += bool(np.any(states == CONTACT))
         bodies = [("fit", dec, fr.vertices, states, 1.0)]
         if fr.gt_vertices is not None:
-            bodies.append(("gt", dec, fr.gt_vertices, np.zeros(dec.n_clusters, np.int8), 0.6))
+            bodies.append(("gt", dec_gt, fr.gt_vertices, np.zeros(dec_gt.n_clusters, np.int8), 0.6))
         if fr.compare_vertices is not None:
             bodies.append(("compare", dec_cmp, fr.compare_vertices,
                            _decimated_states(review, dec_cmp, fr.compare_vertices, cmp_contact), 1.0))

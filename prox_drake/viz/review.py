@@ -74,7 +74,9 @@ class Review:
         dataset: the dataset reader (None if the dataset folder is gone).
         camera: the colour camera (``X_WC``, intrinsics), or None.
         scene_mesh_path: the scan's path, or None.
-        faces: (F, 3) body faces (fit); compare_faces likewise for the second method.
+        faces: (F, 3) body faces (fit); compare_faces likewise for the second method;
+            gt_faces those of the ground truth when it is another body model (an SMPL-X fit of
+            ANNY ground truth), else None (the fit's faces).
         contact_mask: (V,) bool, the model's contact vertices (PROX's body segments).
         frames: the frames, in order.
         sdf: callable (N, 3) -> (N,) signed distance in metres, or None (no scene states).
@@ -89,6 +91,7 @@ class Review:
     contact_mask: np.ndarray
     frames: list[ReviewFrame] = field(default_factory=list)
     compare_faces: np.ndarray | None = None
+    gt_faces: np.ndarray | None = None
     sdf: object | None = None
 
     def vertex_states(self, vertices: np.ndarray, contact_mask: np.ndarray | None = None) -> np.ndarray:
@@ -185,10 +188,15 @@ def load_review(results: str | os.PathLike, recording: str | None = None, frames
         raise InputError(out / rec / "config.json", "--gt needs the dataset folder (none recorded or missing)")
 
     first = read_frame_result(out, rec, names[0])
-    model = load_body_model(first.model or "anny")
+    # SMPL-X needs the user's file, which results do not name: its faces travel in the result,
+    # and it has no contact sets without PROX's body_segments, so it is not loaded here.
+    model = load_body_model("anny") if (first.model or "anny") == "anny" else None
+    if first.faces is None and model is None:
+        raise InputError(out / rec, f"the results hold no faces and the {first.model!r} body model cannot be "
+                         "loaded without its file")
     faces = np.asarray(first.faces if first.faces is not None else model.faces)
     contact_mask = np.zeros(len(first.vertices), dtype=bool)
-    if len(first.vertices) == model.n_vertices:
+    if model is not None and len(first.vertices) == model.n_vertices:
         for idx in model.contact_sets.values():
             contact_mask[np.asarray(idx)] = True
 
@@ -211,7 +219,10 @@ def load_review(results: str | os.PathLike, recording: str | None = None, frames
                 frame.keypoints2d = None
         if gt:
             path = root / "ground_truth" / rec / f"{name}.npz"
-            frame.gt_vertices = read_ground_truth(path).vertices
+            truth = read_ground_truth(path)
+            frame.gt_vertices = truth.vertices
+            if len(truth.vertices) != len(res.vertices) and review.gt_faces is None:
+                review.gt_faces = np.asarray(load_body_model(truth.model or "anny").faces)
         if cmp_out is not None:
             other = read_frame_result(cmp_out, cmp_rec, name)
             frame.compare_vertices, frame.compare_keypoints3d = other.vertices, other.keypoints
