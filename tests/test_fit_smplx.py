@@ -19,10 +19,10 @@ import trimesh
 
 from prox_drake.body import BODY25_NAMES, FitLayout, default_layout_spec, load_body_model
 from prox_drake.body.smplx import BODY_JOINT_NAMES, SmplxModel
-from prox_drake.body.smplx_synthetic import write_fake_smplx
+from prox_drake.body.smplx_synthetic import fake_smplx_arrays, write_fake_smplx
 from prox_drake.camera import Camera
 from prox_drake.fit.config import FitConfig, SolverConfig, Stage
-from prox_drake.fit.frame import FrameData, fit_frame
+from prox_drake.fit.frame import FrameData, _sample_set, fit_frame, initial_params
 from prox_drake.io import ProxDataset, read_frame_result, result_done
 from prox_drake.rotations import log, rodrigues
 from prox_drake.scene import Scene, SceneSurface, SDFGrid
@@ -124,6 +124,52 @@ def test_root_offset_is_the_centre_of_the_global_rotation(model):
     np.testing.assert_allclose(model.root_offset(np.zeros(model.n_betas)), model.identity(np.zeros(10)).rest.h[0])
     anny = load_body_model("anny")
     np.testing.assert_array_equal(anny.root_offset(anny.default_shape), np.zeros(3))  # root joint = origin
+
+
+def test_cache_token_is_unique_per_instance(model, model_file):
+    other = SmplxModel(model_file)
+    assert other.name == model.name and other.cache_token != model.cache_token
+    assert load_body_model("anny").cache_token == load_body_model("anny").cache_token  # one process-wide ANNY
+
+
+@pytest.fixture(scope="module")
+def offset_model(tmp_path_factory) -> SmplxModel:
+    """The generated body with its template moved 35 cm down, so the pelvis (the centre of the
+    global rotation) is far from the body origin, as in real SMPL-X files."""
+    arrays = fake_smplx_arrays(400, seed=1)
+    arrays["v_template"] = arrays["v_template"] + [0.0, -0.35, 0.0]
+    path = tmp_path_factory.mktemp("smplx_offset") / "SMPLX_FAKE_OFFSET.npz"
+    np.savez(path, **arrays)
+    return SmplxModel(path)
+
+
+_NEEDS_FRAME = "needs frame.py to use model.root_offset / model.cache_token (reported; remove this mark then)"
+
+
+@pytest.mark.xfail(strict=True, reason=_NEEDS_FRAME)
+def test_initial_params_place_the_torso_with_a_root_offset(offset_model, camera):
+    """``initial_params`` puts the rest torso centre where the 2D torso is; with SMPL-X the
+    global rotation turns about the pelvis, so the translation must account for J_0 (measured
+    without it: the start is 52 cm off and the camera stage's cost is 100x higher)."""
+    model = offset_model
+    assert np.linalg.norm(model.root_offset(model.default_shape)) > 0.3
+    gt = _standing(model)
+    kp = _observe(model, gt, camera)
+    start = initial_params(model, FrameData(kp, camera), FitConfig(mode="rgb"))[0][1]
+    torso = [_K[n] for n in ("LShoulder", "RShoulder", "LHip", "RHip")]
+    uv, _ = camera.project(model.forward(start).keypoints[torso])
+    assert np.linalg.norm(uv.mean(axis=0) - kp[torso, :2].mean(axis=0)) < 20.0  # px
+
+
+@pytest.mark.xfail(strict=True, reason=_NEEDS_FRAME)
+def test_fit_samples_are_per_model(model, offset_model):
+    """Two SMPL-X models in one process (PROX fits male and female files) share the name
+    "smplx": the fit's cached vertex samples must still be each model's own."""
+    a, _ = _sample_set(model, "depth", model.surface_ids, 500)
+    b, _ = _sample_set(offset_model, "depth", offset_model.surface_ids, 500)
+    rest = offset_model.rest_params()
+    np.testing.assert_allclose(offset_model.evaluate(b, rest),
+                               offset_model.forward(rest, vertex_ids=b.ids).vertices, atol=1e-9)
 
 
 # ----------------------------------------------------------------------------- fit_frame

@@ -15,6 +15,7 @@ global transform.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,6 +27,8 @@ BODY25_NAMES = (
     "MidHip", "RHip", "RKnee", "RAnkle", "LHip", "LKnee", "LAnkle", "REye", "LEye",
     "REar", "LEar", "LBigToe", "LSmallToe", "LHeel", "RBigToe", "RSmallToe", "RHeel",
 )  # fmt: skip
+
+_INSTANCES = itertools.count()
 
 CONTACT_PARTS = ("L_Hand", "R_Hand", "L_Leg", "R_Leg", "gluteus", "back", "thighs")
 
@@ -135,6 +138,9 @@ class BodyModel:
     spheres = None
 
     def _setup_tree(self) -> None:
+        # Key for caches of derived data outside the model (fit samples...): unique per
+        # instance and never reused, unlike ``name`` (two SMPL-X files share "smplx") or id().
+        self.cache_token = (self.name, next(_INSTANCES))
         self.parents = np.asarray(self.parents, dtype=int)
         self.fronts = lbs.tree_fronts(self.parents)
         self.subtree = lbs.subtree_mask(self.parents)
