@@ -47,6 +47,8 @@ def parse_args(argv=None):
                         "the solver of the per-frame tracking that initialises them)")
     p.add_argument("--window", type=int, default=100, help="--sequence: window length in frames")
     p.add_argument("--overlap", type=int, default=30, help="--sequence: frames shared by neighbouring windows")
+    p.add_argument("--iterations", type=int, default=15,
+                   help="--sequence: Gauss-Newton iterations per window and active-set round")
     p.add_argument("--init-results", type=Path, default=None,
                    help="--sequence: start from these per-frame results (default: tracking)")
     return p.parse_args(argv)
@@ -73,7 +75,8 @@ def main(argv=None) -> int:
             from prox_drake.fit.run_sequence import fit_recording_sequence
             from prox_drake.fit.sequence import SequenceConfig
 
-            seq_config = SequenceConfig(frame=config, window=args.window, overlap=args.overlap)
+            seq_config = SequenceConfig(frame=config, window=args.window, overlap=args.overlap,
+                                        iterations=args.iterations)
         for rec in recordings:
             if args.sequence:
                 summary = fit_recording_sequence(dataset, rec, model, seq_config, args.out, frames=args.frames,

@@ -127,6 +127,20 @@ def test_window_plan_covers_each_frame_once(n, window, overlap):
             assert ks == ke0 and s < ks <= e0  # the join lies inside the overlap
 
 
+def test_consistent_init_drops_flipped_frames(model):
+    params = []
+    for t in range(14):
+        p = model.rest_params()
+        p.translation = np.array([0.03 * t, 2.0, 0.9])  # 3 cm/frame walk
+        if t in (5, 6):
+            p.global_rotation = np.array([0.0, 0.0, np.pi])  # a left-right flip of the per-frame fit
+        params.append(p)
+    params[8] = None  # no fit at all
+    out = S.consistent_init(model, params)
+    assert [i for i, p in enumerate(out) if p is None] == [5, 6, 8]  # runs 0-4 and 7-13 are kept
+    assert all(out[i] is params[i] for i in range(14) if i not in (5, 6, 8))
+
+
 def test_row_blocks_equal_the_summed_hessian():
     rng = np.random.default_rng(3)
     n_shape, fs, T_ = 2, 4, 5
@@ -289,7 +303,8 @@ def test_fit_program_sequence_flag(model, walk, tmp_path):
     _write_init(model, init_dir, rec, frames[:3], walk["init"][:3])
     out = tmp_path / "out"
     cmd = [sys.executable, str(REPO / "programs" / "fit.py"), "--dataset", str(ds.root), "--recording", rec,
-           "--solver", "gn", "--sequence", "--frames", "0:3", "--window", "3", "--init-results", str(init_dir),
+           "--solver", "gn", "--sequence", "--frames", "0:3", "--window", "3", "--iterations", "3",
+           "--init-results", str(init_dir),
            "--out", str(out), "--quiet"]
     run = subprocess.run(cmd, capture_output=True, text=True)
     assert run.returncode == 0, run.stderr

@@ -76,7 +76,10 @@ class SequenceConfig:
         contact_threshold: SDF value (m) below which a vertex counts as in contact.
         iterations: Gauss-Newton iterations per window and active-set round; rounds: at most
             this many active-set rounds (vertices found penetrating are added as rows).
+        ftol: relative cost decrease at which a window's Gauss-Newton solve stops.
         track_iterations: Gauss-Newton iterations per tracked frame.
+        init_jump, init_min_run: per-frame starts in runs shorter than ``init_min_run`` frames
+            between jumps above ``init_jump`` m/frame are dropped (``consistent_init``; 0: off).
         contact_parts: parts for the contact-static term (LEMO: feet and gluteus);
             contact_vertices: their farthest-point sample size.
     """
@@ -91,7 +94,10 @@ class SequenceConfig:
     contact_threshold: float = 0.02
     iterations: int = 15
     rounds: int = 3
+    ftol: float = 1e-3
     track_iterations: int = 12
+    init_jump: float = 0.15
+    init_min_run: int = 5
     contact_parts: tuple[str, ...] = ("L_Leg", "R_Leg", "gluteus")
     contact_vertices: int = 200
 
@@ -300,6 +306,33 @@ def interpolate_missing(params: list[BodyParams | None]) -> tuple[list[BodyParam
     return out, missing
 
 
+def consistent_init(model: BodyModel, params: list[BodyParams | None], jump: float = 0.15,
+                    min_run: int = 5) -> list[BodyParams | None]:
+    """Drop per-frame starts that are inconsistent in time (orientation flips, depth jumps).
+
+    The sequence is cut wherever the mean 3D BODY_25 keypoint displacement between successive
+    known frames exceeds ``jump`` (m/frame; people move a few cm per frame at 30 fps, a
+    left-right flip moves keypoints by tens of cm); frames in runs shorter than ``min_run``
+    become None (bridged by interpolation, then fitted from there).  When no run is that
+    long, the longest run is kept.
+    """
+    have = [i for i, p in enumerate(params) if p is not None]
+    if len(have) < 2:
+        return list(params)
+    K = np.stack([model.forward(params[i], vertex_ids=[0]).keypoints for i in have])
+    step = np.linalg.norm(K[1:] - K[:-1], axis=-1).mean(axis=1)
+    runs, cur = [], [have[0]]
+    for k in range(1, len(have)):
+        if step[k - 1] > jump:
+            runs.append(cur)
+            cur = []
+        cur.append(have[k])
+    runs.append(cur)
+    keep = [r for r in runs if len(r) >= min_run] or [max(runs, key=len)]
+    kept = {i for r in keep for i in r}
+    return [p if i in kept else None for i, p in enumerate(params)]
+
+
 def track(model: BodyModel, frames: list[FrameData | None], config: FitConfig, start: BodyParams | None = None,
           iterations: int = 12) -> list[BodyParams | None]:
     """Per-frame initialisation: a full fit of the first frame with a detection (unless
@@ -465,7 +498,7 @@ def fit_window(model: BodyModel, frames: list[FrameData | None], init: list[Body
         problem = window_problem(model, frames, init, cfg, pinned, shape, extra, x)
         groups = list(problem.win.index)
         report = solve_blocks(problem.cost_blocks, problem.con_blocks, problem.lb, problem.ub, problem.x0,
-                              damping_groups=groups, max_iterations=cfg.iterations,
+                              damping_groups=groups, max_iterations=cfg.iterations, ftol=cfg.ftol,
                               feasibility=fc.solver.feasibility)
         x = report.x
         if not check:
@@ -495,6 +528,7 @@ def seed_window(model: BodyModel, frames: list[FrameData | None], cfg: SequenceC
     T_ = len(frames)
     seed: list[BodyParams | None] = [previous.get(k) for k in range(T_)]
     if init is not None:
+        init = consistent_init(model, init, cfg.init_jump, cfg.init_min_run) if cfg.init_jump > 0 else init
         seed = [seed[k] if seed[k] is not None else init[k] for k in range(T_)]
     else:
         first = max(previous) + 1 if previous else 0
