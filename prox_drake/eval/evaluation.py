@@ -16,9 +16,10 @@ Choices (documented here because they change the numbers):
 * Sequences: frames are split into runs of consecutive frame numbers (``frame_<N>`` in
   the name, the smallest gap being one step); h = step / fps.  Jitter uses the predicted
   BODY_25 keypoints (else joints); ``gt_jitter`` is the same for the ground truth.  Foot skating uses the predicted BODY_25 foot keypoints
-  (big toe, small toe, heel, both feet); a foot keypoint is in contact when the GT vertex
-  nearest to the GT keypoint is labelled contact, or without labels when the GT keypoint
-  has sdf < 2 cm; with neither, skating is not computed.
+  (big toe, small toe, heel, both feet); a foot keypoint is in contact when a GT vertex
+  labelled contact lies within 5 cm of the GT keypoint (BODY_25 foot keypoints sit inside the
+  foot, 2-4 cm above the sole: the vertex nearest to them is on the instep, never labelled), or
+  without labels when the GT keypoint has sdf < 2 cm; with neither, skating is not computed.
 * Aggregates: per-frame metrics are averaged over frames; penetration max is the max over
   frames; jitter and skating are averaged over all samples of all runs.
 """
@@ -38,6 +39,7 @@ from prox_drake.io.ground_truth import GroundTruth, ground_truth_dir, ground_tru
 from prox_drake.io.results import FrameResult, read_frame_result, result_path
 
 BODY25_FEET = (19, 20, 21, 22, 23, 24)  # LBigToe, LSmallToe, LHeel, RBigToe, RSmallToe, RHeel
+FOOT_CONTACT_RADIUS = 0.05  # m: a foot keypoint is in contact when a contact vertex is this close
 _FRAME_NUMBER = re.compile(r"frame_(\d+)")
 
 SUMMARY_COLUMNS = (
@@ -152,8 +154,12 @@ def _foot_contact(gts: list[GroundTruth], sdf: M.SDF | None, threshold: float) -
         rows = []
         for g in gts:
             feet = g.keypoints[list(BODY25_FEET)]
-            nearest = np.argmin(np.linalg.norm(g.vertices[None] - feet[:, None], axis=-1), axis=1)
-            rows.append(g.contact[nearest])
+            touching = g.vertices[np.asarray(g.contact, bool)]
+            if not len(touching):
+                rows.append(np.zeros(len(feet), bool))
+                continue
+            d = np.linalg.norm(touching[None] - feet[:, None], axis=-1).min(axis=1)
+            rows.append(d < FOOT_CONTACT_RADIUS)
         return np.asarray(rows)
     if sdf is not None:
         return M.contact_from_sdf(np.stack([g.keypoints[list(BODY25_FEET)] for g in gts]), sdf, threshold)
