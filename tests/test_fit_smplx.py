@@ -143,10 +143,8 @@ def offset_model(tmp_path_factory) -> SmplxModel:
     return SmplxModel(path)
 
 
-_NEEDS_FRAME = "needs frame.py to use model.root_offset / model.cache_token (reported; remove this mark then)"
 
 
-@pytest.mark.xfail(strict=True, reason=_NEEDS_FRAME)
 def test_initial_params_place_the_torso_with_a_root_offset(offset_model, camera):
     """``initial_params`` puts the rest torso centre where the 2D torso is; with SMPL-X the
     global rotation turns about the pelvis, so the translation must account for J_0 (measured
@@ -161,7 +159,6 @@ def test_initial_params_place_the_torso_with_a_root_offset(offset_model, camera)
     assert np.linalg.norm(uv.mean(axis=0) - kp[torso, :2].mean(axis=0)) < 20.0  # px
 
 
-@pytest.mark.xfail(strict=True, reason=_NEEDS_FRAME)
 def test_fit_samples_are_per_model(model, offset_model):
     """Two SMPL-X models in one process (PROX fits male and female files) share the name
     "smplx": the fit's cached vertex samples must still be each model's own."""

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
 
+from prox_drake.fit.priors import PosePriorConfig
+
 MODES = ("rgb", "prox", "smplifyd", "proxd")
 
 
@@ -102,6 +104,20 @@ class FitConfig:
         orientation_flip_threshold: shoulder distance (pixels) below which the 180 deg trial runs.
         depth_rho: E_D GMoF scale (metres); depth_points: subsample of depth points.
         min_depth: the root stays at least this far in front of the camera (metres).
+        pose_prior: "anatomical" (``priors.AnatomicalPosePrior``: range-of-motion-scaled
+            deviation from a relaxed neutral, spine/neck chain coupling) or "l2" (plain L2 on
+            every pose component, as PROX without VPoser); the stage's ``pose_prior`` weight
+            scales either.  pose_prior_config: the anatomical prior's sub-weights.
+        shape_prior: "population" (ANNY: ``priors.AnnyShapePrior``, the wheel's age-conditioned
+            phenotype calibration, adults) or "gaussian" (N(default shape, 0.15^2) per value);
+            SMPL-X always uses the Gaussian (betas are unit-variance: std 1).
+        stature, gender: known standing height (m) / ANNY gender (0 male .. 1 female), or None.
+        start_poses: start-pose candidates (``body.start_poses``) tried by the initialisation;
+            "sit" only when the 2D thighs look seated (see ``seated_gate``).
+        seated_gate: the seated start is tried when the hip-to-knee image height is below this
+            fraction of the 2D torso length (a standing thigh, ~0.8 torso lengths long,
+            projects at least ~0.5 unless seen from steeply above).
+        scene_box: keep the root inside the scene mesh's bounding box (a linear constraint).
     """
 
     mode: str = "prox"
@@ -123,6 +139,14 @@ class FitConfig:
     depth_rho: float = 0.2
     depth_points: int = 1000
     min_depth: float = 0.5
+    pose_prior: str = "anatomical"
+    pose_prior_config: PosePriorConfig = field(default_factory=PosePriorConfig)
+    shape_prior: str = "population"
+    stature: float | None = None
+    gender: float | None = None
+    start_poses: tuple[str, ...] = ("stand", "sit")
+    seated_gate: float = 0.5
+    scene_box: bool = True
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -130,6 +154,10 @@ class FitConfig:
         for name in ("penetration", "self_penetration"):
             if getattr(self, name) not in ("constraint", "penalty", "off"):
                 raise ValueError(f"{name} must be 'constraint', 'penalty' or 'off'")
+        if self.pose_prior not in ("anatomical", "l2"):
+            raise ValueError(f"pose_prior must be 'anatomical' or 'l2', got {self.pose_prior!r}")
+        if self.shape_prior not in ("population", "gaussian"):
+            raise ValueError(f"shape_prior must be 'population' or 'gaussian', got {self.shape_prior!r}")
 
     @property
     def uses_scene(self) -> bool:

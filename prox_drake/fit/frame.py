@@ -16,12 +16,14 @@ import numpy as np
 
 from prox_drake.body import BODY25_NAMES, BodyModel, BodyParams, FitLayout, LayoutSpec
 from prox_drake.body.contact import contact_union
+from prox_drake.body.start_poses import start_pose
 from prox_drake.camera import Camera
 from prox_drake.errors import NoPersonError
 from prox_drake.fit import terms as T
 from prox_drake.fit.config import FitConfig, Stage
 from prox_drake.fit.gn import solve_gauss_newton
 from prox_drake.fit.lbfgs import solve_lbfgs
+from prox_drake.fit.priors import AnatomicalPosePrior, AnnyShapePrior
 from prox_drake.fit.program import SolveReport, build_program, solve
 from prox_drake.fit.state import FitState
 from prox_drake.rotations import log, rodrigues
@@ -102,7 +104,7 @@ _SAMPLES: dict = {}
 
 def body_samples(model: BodyModel, key: str, ids: np.ndarray, k: int) -> np.ndarray:
     """A cached farthest-point subsample (vertex ids) of ``ids`` on the rest mesh."""
-    cache_key = (model.name, key, k, len(ids))
+    cache_key = (model.cache_token, key, k, len(ids))
     if cache_key not in _SAMPLES:
         rest = model.forward(model.rest_params()).vertices
         _SAMPLES[cache_key] = ids[farthest_point_sample(rest[ids], k)]
@@ -114,7 +116,7 @@ _SAMPLE_SETS: dict = {}
 
 def _sample_set(model: BodyModel, key: str, ids: np.ndarray, k: int):
     """A cached farthest-point subsample as (PointSet, rest normals (k, 3))."""
-    cache_key = (model.name, key, k, len(ids))
+    cache_key = (model.cache_token, key, k, len(ids))
     if cache_key not in _SAMPLE_SETS:
         sub = body_samples(model, key, ids, k)
         _SAMPLE_SETS[cache_key] = (model.vertex_points(sub), T.rest_vertex_normals(model, sub))
@@ -203,12 +205,13 @@ def initial_params(model: BodyModel, data: FrameData, config: FitConfig) -> list
                    if have("LShoulder") and have("RShoulder") else 0.0)
     R_body = np.stack([model.body_left, model.body_forward, model.body_up], axis=1)
     torso_rest = np.mean([rest_kp[_IDX[n]] for n in torso], axis=0)
+    root = model.root_offset(base)  # the centre of the global rotation (ANNY: zeros)
 
     def candidate(label, forward, body_up, upright):
         R_world = np.stack([np.cross(body_up, forward), forward, body_up], axis=1)  # left, forward, up
         p = base.copy()
         p.global_rotation = log(R_world @ R_body.T)
-        p.translation = centre_W - rodrigues(p.global_rotation) @ torso_rest
+        p.translation = centre_W - rodrigues(p.global_rotation) @ (torso_rest - root) - root
         return (label, p, depth, upright)
 
     head_W = _lying_head_direction(kp, cam, depth, up)
@@ -221,7 +224,29 @@ def initial_params(model: BodyModel, data: FrameData, config: FitConfig) -> list
         candidates.append(candidate(label, facing * (sign if not away else -sign), up, True))
     if shoulder_px >= config.orientation_flip_threshold:
         candidates = candidates[:1]
+    if "sit" in config.start_poses and _looks_seated(kp, config.seated_gate):
+        seated = []
+        for label, p, d, upright in candidates:
+            q = p.copy()
+            q.pose = start_pose(model, "sit")  # the torso keypoints (and so the placement) do not move
+            seated.append((f"{label} seated", q, d, upright))
+        candidates += seated
     return candidates
+
+
+def _looks_seated(kp, gate: float) -> bool:
+    """True when the 2D thighs are short in the image's vertical relative to the torso
+    (hip-to-knee height below ``gate`` torso lengths on the detected sides): a seated or
+    crouching person, for whom a standing start may swing the thighs the wrong way."""
+    have = lambda n: kp[_IDX[n], 2] > 0  # noqa: E731
+    sh = [kp[_IDX[n], :2] for n in ("LShoulder", "RShoulder") if have(n)]
+    hp = [kp[_IDX[n], :2] for n in ("LHip", "RHip") if have(n)]
+    thighs = [abs(kp[_IDX[k], 1] - kp[_IDX[h], 1]) for h, k in (("LHip", "LKnee"), ("RHip", "RKnee"))
+              if have(h) and have(k)]
+    if not sh or not hp or not thighs:
+        return False
+    torso = np.linalg.norm(np.mean(sh, axis=0) - np.mean(hp, axis=0))
+    return torso > 5 and float(np.mean(thighs)) < gate * torso
 
 
 def _lying_head_direction(kp, cam: Camera, depth: float, up: np.ndarray, max_tilt_deg: float = 50.0):
@@ -254,21 +279,31 @@ def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: Fi
     costs.append(T.KeypointReprojection(data.camera, data.keypoints, weights, sigma=config.keypoint_sigma,
                                         weight=stage.data_weight))
     if stage.free_body and stage.pose_prior > 0:
-        costs.append(T.PosePrior(layout, weight=stage.pose_prior))
+        if config.pose_prior == "anatomical":
+            costs.append(AnatomicalPosePrior(layout, config=config.pose_prior_config, weight=stage.pose_prior))
+        else:
+            costs.append(T.PosePrior(layout, weight=stage.pose_prior))
     if layout.spec.free_global_rotation and stage.upright_prior > 0 and ctx.get("upright", True):
         costs.append(T.UprightPrior(layout, model.body_up, _world_up(data.camera), weight=stage.upright_prior))
     if stage.free_shape and stage.shape_prior > 0:
-        costs.append(T.ShapePrior(layout, mean=model.default_shape, std=np.full(model.n_shape, 0.15),
-                                  weight=stage.shape_prior))
+        if model.name == "anny" and config.shape_prior == "population":
+            costs.append(AnnyShapePrior(layout, stature=config.stature, gender=config.gender,
+                                        base_shape=state.base.shape, weight=stage.shape_prior))
+        else:  # ANNY's values live in [0, 1] (std 0.15); SMPL-X betas are unit-variance
+            std = 0.15 if model.name == "anny" else 1.0
+            costs.append(T.ShapePrior(layout, mean=model.default_shape, std=np.full(model.n_shape, std),
+                                      weight=stage.shape_prior))
     spheres = getattr(model, "spheres", None)
     if stage.free_body and stage.self_contact and config.self_penetration != "off" and spheres is not None:
         pairs = T.screened_sphere_pairs(spheres, state.at(layout.pack(state.base)).joints()[0])
         if len(pairs):
             term = T.SelfPenetration(spheres, pairs)
             (constraints if config.self_penetration == "constraint" else costs).append(term)
-    root_offset = np.zeros(3)  # ANNY: the root joint is the body origin
+    root_offset = model.root_offset(state.base)
     if layout.translation_free:
         linear.append(T.InFrontOfCamera(data.camera, layout, root_offset, min_depth=config.min_depth))
+        if config.scene_box and data.scene is not None:
+            linear.append(T.InsideBox(layout, root_offset, *scene_box(data.scene)))
         if stage.depth_anchor > 0:
             costs.append(T.TranslationAnchor(data.camera, layout, root_offset, ctx["depth"], weight=stage.depth_anchor))
     if config.uses_depth and stage.depth and data.depth_points_W is not None and len(data.depth_points_W):
@@ -289,6 +324,15 @@ def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: Fi
     return costs, constraints, linear
 
 
+def scene_box(scene, headroom: float = 2.2) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) box (W, m) the root must stay in: the scan's bounding box, raised to at least
+    ``headroom`` above its floor (a scan of a floor and furniture without walls or ceiling
+    still has room for a standing body above it)."""
+    lo, hi = (np.array(b, float) for b in scene.mesh.bounds)
+    hi[2] = max(hi[2], lo[2] + headroom)  # z is up (see _world_up)
+    return lo, hi
+
+
 def _max_penetration(model, params, sdf, ids) -> float:
     return float(max(-sdf.query(model.forward(params, vertex_ids=ids).vertices).min(), 0.0))
 
@@ -305,7 +349,7 @@ def scene_depth_search(model, params, data: FrameData, config: FitConfig, ctx: d
     """
     sdf = data.scene.sdf
     cam = data.camera.p_WC
-    root = params.translation  # ANNY: the root joint is at the translation
+    root = params.translation + model.root_offset(params)
     pen_ids, contact_ids = ctx["pen_candidates"], ctx["contact_points"].ids
     v_pen = model.forward(params, vertex_ids=pen_ids).vertices
     v_con = model.forward(params, vertex_ids=contact_ids).vertices
@@ -318,7 +362,7 @@ def scene_depth_search(model, params, data: FrameData, config: FitConfig, ctx: d
         if best_score is None or score < best_score - 1e-9:
             best, best_score = s, score
     out = params.copy()
-    out.translation = cam + best * (root - cam)
+    out.translation = params.translation + (best - 1.0) * (root - cam)
     return out
 
 

@@ -20,6 +20,9 @@ small and the constraints hold, or at ``max_iterations``.
 
 Clarabel over OSQP: on a body started inside furniture OSQP hit its iteration limit on a third
 of the step QPs, Clarabel on none (~30 ms per QP with ~700 rows).
+A single frame's step QP is first handed to a small dense active-set solver
+(``dense_qp.py``: the exact minimiser in one to a few KKT solves, well under a millisecond);
+Clarabel solves it when that solver declines (see ``_qp_step``).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import scipy.sparse as sp
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 
 from prox_drake.fit.blocks import frame_blocks
+from prox_drake.fit.dense_qp import solve_dense_qp
 from prox_drake.fit.hessian import row_blocks
 from prox_drake.fit.program import SolveReport
 
@@ -123,9 +127,15 @@ def solve_blocks(cost_blocks, con_blocks, lb, ub, x0, damping_groups=None, max_i
 
 
 def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight):
-    """Solve the step QP as a Drake MathematicalProgram; None if the QP failed."""
-    prog = MathematicalProgram()
-    dx = prog.NewContinuousVariables(n, "dx")
+    """Solve the step QP as a Drake MathematicalProgram; None if the QP failed.
+
+    Single frames (n <= DENSE_LIMIT) first try the dense active-set solver (``dense_qp.py``)
+    on the QP with hard rows: its answer is the exact minimiser, which is also the elastic
+    QP's (zero slacks) as long as no multiplier exceeds the slack price.  Clarabel solves the
+    elastic QP when the active-set solver declines (measured on 20 benchmark frames: 81 % of
+    the step QPs answered by the active set; Clarabel took 8-12 ms per step QP, ~30 % of a
+    frame's fit).
+    """
     floor = 1e-6 * max(diag.max(initial=1.0), 1.0)
     if n <= DENSE_LIMIT:
         # One frame: sum the blocks into one dense Hessian (a Drake binding costs ~2-30 ms to
@@ -138,6 +148,12 @@ def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight
                 np.add.at(q, b.vars, 2.0 * J.T @ r)
         for g in groups:
             H[g, g] += 2.0 * lam * np.maximum(diag[g], floor)
+        free = _dense_step(H, q, cons, dlo, dhi, n, elastic_weight)
+        if free is not None:
+            return free
+    prog = MathematicalProgram()
+    dx = prog.NewContinuousVariables(n, "dx")
+    if n <= DENSE_LIMIT:
         prog.AddQuadraticCost(H, q, dx, is_convex=True)
     else:
         # Sequence windows: the blocks and the Marquardt damping summed into one binding per
@@ -169,6 +185,22 @@ def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight
     if not result.is_success():
         return None
     return result.GetSolution(dx)
+
+
+def _dense_step(H, q, cons, dlo, dhi, n, elastic_weight):
+    """The single-frame step QP by the dense active-set solver (``dense_qp.py``), hard rows;
+    None when it gives up (then Clarabel solves the elastic QP)."""
+    rows = [(b, g, G, lo, hi) for b, g, G, lo, hi in cons if len(g)]
+    m = sum(len(g) for _, g, _, _, _ in rows)
+    A = np.zeros((m, n))
+    clo, chi = np.empty(m), np.empty(m)
+    k = 0
+    for b, g, G, lo, hi in rows:
+        A[k:k + len(g), b.vars] = G
+        clo[k:k + len(g)], chi[k:k + len(g)] = lo - g, hi - g
+        k += len(g)
+    # Multipliers above the elastic price: the elastic QP would rather pay the slack.
+    return solve_dense_qp(H, q, A, clo, chi, dlo, dhi, max_multiplier=elastic_weight)
 
 
 def solve_gauss_newton(state, costs, constraints, lb, ub, linear, x0, max_iterations: int = 30,

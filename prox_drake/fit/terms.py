@@ -399,3 +399,24 @@ class InFrontOfCamera(Term):
         axis = self.camera.R_WC[:, 2]
         off = axis @ (self.root_offset - self.camera.p_WC)
         return axis[None, :], np.array([self.min_depth - off]), np.array([self.max_depth - off])
+
+
+@dataclass
+class InsideBox(Term):
+    """Linear constraint: the root joint stays inside an axis-aligned box (W, metres), e.g.
+    the scene scan's bounding box, so no fit ends outside the room."""
+
+    layout: FitLayout
+    root_offset: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    name: str = "inside scene box"
+    is_cost: bool = False
+
+    def variables(self, layout):
+        return np.arange(self.layout.translation_slice.start, self.layout.translation_slice.stop)
+
+    def linear(self):
+        """(A (3, 3), lb (3,), ub (3,)) on the translation variables: lo <= t + offset <= hi."""
+        off = np.asarray(self.root_offset, float)
+        return np.eye(3), np.asarray(self.lo, float) - off, np.asarray(self.hi, float) - off

@@ -1,0 +1,71 @@
+"""The dense active-set QP solver against Clarabel (through Drake) on random convex QPs."""
+
+import numpy as np
+import pytest
+from pydrake.solvers import ClarabelSolver, MathematicalProgram
+
+from prox_drake.fit.dense_qp import solve_dense_qp
+
+
+def _clarabel(H, q, A, lo, hi, dlo, dhi):
+    prog = MathematicalProgram()
+    x = prog.NewContinuousVariables(len(q), "x")
+    prog.AddQuadraticCost(H, q, x, is_convex=True)
+    prog.AddBoundingBoxConstraint(np.where(np.isfinite(dlo), dlo, -1e20), np.where(np.isfinite(dhi), dhi, 1e20), x)
+    if len(A):
+        prog.AddLinearConstraint(A, np.where(np.isfinite(lo), lo, -1e20), np.where(np.isfinite(hi), hi, 1e20), x)
+    result = ClarabelSolver().Solve(prog)
+    assert result.is_success()
+    return result.GetSolution(x), result.get_optimal_cost()
+
+
+def _problem(rng, n, m):
+    M = rng.normal(size=(n + 5, n))
+    H = M.T @ M + 0.1 * np.eye(n)
+    q = rng.normal(size=n) * 5
+    A = rng.normal(size=(m, n))
+    # Rows like the linearised SDF: one-sided lower bounds g + G dx >= tol, mostly inactive.
+    lo = rng.normal(size=m) - 1.0
+    hi = np.full(m, np.inf)
+    hi[: m // 5] = lo[: m // 5] + 3.0  # a few two-sided rows
+    dlo = -rng.uniform(0.2, 2.0, n)
+    dhi = rng.uniform(0.2, 2.0, n)
+    dlo[0] = dhi[0] = 0.0  # a frozen variable
+    return H, q, A, lo, hi, dlo, dhi
+
+
+def test_matches_clarabel():
+    """Where it answers, it is Clarabel's minimiser; it answers on most random QPs (it may
+    decline a hard one: the Gauss-Newton step then falls back to Clarabel)."""
+    declined = 0
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        H, q, A, lo, hi, dlo, dhi = _problem(rng, n=int(rng.integers(5, 40)), m=int(rng.integers(0, 60)))
+        x = solve_dense_qp(H, q, A, lo, hi, dlo, dhi)
+        if x is None:
+            declined += 1
+            continue
+        x_ref, f_ref = _clarabel(H, q, A, lo, hi, dlo, dhi)
+        f = 0.5 * x @ H @ x + q @ x
+        assert f <= f_ref + 1e-6 * max(1.0, abs(f_ref))  # as good as the interior point
+        assert np.all(A @ x >= lo - 1e-9) and np.all(A @ x <= hi + 1e-9)
+        assert np.all(x >= dlo - 1e-12) and np.all(x <= dhi + 1e-12)
+        np.testing.assert_allclose(x, x_ref, atol=1e-5)  # strictly convex: one minimiser
+    assert declined <= 4  # measured: 4 of these 40 (many active rows) need more than 40 passes
+
+
+def test_unconstrained_is_newton_step():
+    rng = np.random.default_rng(3)
+    H, q, *_ = _problem(rng, 8, 0)
+    inf = np.full(8, np.inf)
+    x = solve_dense_qp(H, q, np.zeros((0, 8)), np.zeros(0), np.zeros(0), -inf, inf)
+    np.testing.assert_allclose(x, -np.linalg.solve(H, q))
+
+
+def test_gives_up_on_a_large_multiplier():
+    # min (x - 10)^2 s.t. x <= 0: the multiplier is 20; with a cap of 1 the caller's elastic
+    # QP would rather pay the slack, so the dense solver must decline.
+    H, q = np.array([[2.0]]), np.array([-20.0])
+    args = (H, q, np.array([[1.0]]), np.array([-np.inf]), np.array([0.0]), np.array([-np.inf]), np.array([np.inf]))
+    assert solve_dense_qp(*args, max_multiplier=1.0) is None
+    np.testing.assert_allclose(solve_dense_qp(*args), [0.0])
