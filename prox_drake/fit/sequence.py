@@ -80,6 +80,8 @@ class SequenceConfig:
         track_iterations: Gauss-Newton iterations per tracked frame.
         init_jump, init_min_run: per-frame starts in runs shorter than ``init_min_run`` frames
             between jumps above ``init_jump`` m/frame are dropped (``consistent_init``; 0: off).
+        init_sigma: the per-frame starts are then Gaussian-filtered over time with this
+            standard deviation in frames (``smooth_params``; 0: off).
         contact_parts: parts for the contact-static term (LEMO: feet and gluteus);
             contact_vertices: their farthest-point sample size.
     """
@@ -88,7 +90,7 @@ class SequenceConfig:
     window: int = 100
     overlap: int = 30
     pinned: int | None = None
-    keypoint_accel: float = 3e4
+    keypoint_accel: float = 3e5
     pose_accel: float = 30.0
     contact_static: float = 3e3
     contact_threshold: float = 0.02
@@ -98,6 +100,7 @@ class SequenceConfig:
     track_iterations: int = 12
     init_jump: float = 0.15
     init_min_run: int = 5
+    init_sigma: float = 2.0
     contact_parts: tuple[str, ...] = ("L_Leg", "R_Leg", "gluteus")
     contact_vertices: int = 200
 
@@ -333,6 +336,31 @@ def consistent_init(model: BodyModel, params: list[BodyParams | None], jump: flo
     return [p if i in kept else None for i, p in enumerate(params)]
 
 
+def smooth_params(params: list[BodyParams], sigma: float, fixed: set[int] = frozenset()) -> list[BodyParams]:
+    """Gaussian-filter translation, global rotation and pose over time (``sigma`` in frames),
+    leaving the ``fixed`` frames as they are; the ends use the available neighbours only.
+    Meant for per-frame starts after ``consistent_init`` (no flips left, so axis-angle values
+    of neighbouring frames are close and can be averaged per component)."""
+    if sigma <= 0 or len(params) < 3:
+        return list(params)
+    r = int(np.ceil(2.5 * sigma))
+    w = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    stack = {k: np.stack([np.asarray(getattr(p, k), float) for p in params]) for k in
+             ("translation", "global_rotation", "pose")}
+    out = []
+    for t, p in enumerate(params):
+        if t in fixed:
+            out.append(p)
+            continue
+        lo, hi = max(t - r, 0), min(t + r + 1, len(params))
+        wt = w[lo - t + r:hi - t + r]
+        q = p.copy()
+        for k, v in stack.items():
+            setattr(q, k, np.tensordot(wt, v[lo:hi], axes=1) / wt.sum())
+        out.append(q)
+    return out
+
+
 def track(model: BodyModel, frames: list[FrameData | None], config: FitConfig, start: BodyParams | None = None,
           iterations: int = 12) -> list[BodyParams | None]:
     """Per-frame initialisation: a full fit of the first frame with a detection (unless
@@ -535,6 +563,8 @@ def seed_window(model: BodyModel, frames: list[FrameData | None], cfg: SequenceC
         start = previous[first - 1] if previous else None
         seed[first:] = track(model, frames[first:], cfg.frame, start=start, iterations=cfg.track_iterations)
     filled, _ = interpolate_missing(seed)
+    if init is not None:  # per-frame fits jitter: start the window from a smoothed trajectory
+        filled = smooth_params(filled, cfg.init_sigma, fixed=set(previous))
     return filled
 
 
