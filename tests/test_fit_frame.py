@@ -149,3 +149,24 @@ def test_self_penetration_constraint_keeps_the_hand_out_of_the_torso(model, came
         fits[mode] = gap(spheres.centres(model.forward(fit.params).joints))
     assert fits["constraint"] >= -1e-3
     assert fits["off"] < fits["constraint"] - 0.01
+
+
+def test_gauss_newton_then_snopt_polish_reports_both(model, scene, camera):
+    """gn+snopt: the stages run Gauss-Newton, then SNOPT polishes the last stage's program; the
+    polish is reported as its own stage and the result stays feasible."""
+    gt = _seated(model, scene)
+    start = gt.copy()
+    start.translation = gt.translation + [0.03, -0.02, 0.04]
+    stage = Stage("scene", pose_prior=10.0, scene=True, gn_iterations=20, max_iterations=20)
+    config = FitConfig(mode="prox", stages=(stage,), solver=SolverConfig(name="gn+snopt", polish_iterations=15))
+    fit = fit_frame(model, FrameData(_observe(model, gt, camera), camera, scene=scene), config, init=start)
+    names = [n for n, _ in fit.stages]
+    assert names == ["scene", "scene polish (snopt)"]
+    assert fit.stages[0][1].solver == "gn" and fit.stages[1][1].solver == "snopt"
+    depth = scene.sdf.query(model.forward(fit.params).vertices[model.surface_ids]).min()
+    assert depth >= -(config.penetration_tolerance + 0.002)
+
+
+def test_unknown_solver_is_refused():
+    with pytest.raises(ValueError, match="solver must be one of"):
+        SolverConfig(name="newton")

@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, field, replace
 from prox_drake.fit.priors import PosePriorConfig
 
 MODES = ("rgb", "prox", "smplifyd", "proxd")
+SOLVERS = ("snopt", "ipopt", "gn", "gn+snopt", "gn+ipopt", "lbfgs")
 
 
 @dataclass(frozen=True)
@@ -70,8 +71,10 @@ class SolverConfig:
     """Solver choice and options.
 
     Attributes:
-        name: "snopt" (default), "ipopt", "gn" (Gauss-Newton SQP over Drake QPs) or "lbfgs"
-            (scipy L-BFGS-B on costs only: the PROX-style penalty baseline).
+        name: "snopt" (default), "ipopt", "gn" (Gauss-Newton SQP over Drake QPs), "gn+snopt" /
+            "gn+ipopt" (Gauss-Newton, then a short SNOPT / IPOPT polish of the last stage) or
+            "lbfgs" (scipy L-BFGS-B on costs only: the PROX-style penalty baseline).
+        polish_iterations: iteration limit of the polish (gn+snopt, gn+ipopt).
         options: extra solver options (Drake option keys of that solver).
         feasibility: constraint violation above which a binding is reported violated.
     """
@@ -79,6 +82,11 @@ class SolverConfig:
     name: str = "snopt"
     options: tuple = ()
     feasibility: float = 1e-4
+    polish_iterations: int = 30
+
+    def __post_init__(self):
+        if self.name not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {self.name!r}")
 
 
 @dataclass(frozen=True)
@@ -104,13 +112,14 @@ class FitConfig:
         orientation_flip_threshold: shoulder distance (pixels) below which the 180 deg trial runs.
         depth_rho: E_D GMoF scale (metres); depth_points: subsample of depth points.
         min_depth: the root stays at least this far in front of the camera (metres).
-        pose_prior: "anatomical" (``priors.AnatomicalPosePrior``: range-of-motion-scaled
-            deviation from a relaxed neutral, spine/neck chain coupling) or "l2" (plain L2 on
-            every pose component, as PROX without VPoser); the stage's ``pose_prior`` weight
-            scales either.  pose_prior_config: the anatomical prior's sub-weights.
-        shape_prior: "population" (ANNY: ``priors.AnnyShapePrior``, the wheel's age-conditioned
-            phenotype calibration, adults) or "gaussian" (N(default shape, 0.15^2) per value);
-            SMPL-X always uses the Gaussian (betas are unit-variance: std 1).
+        pose_prior: "l2" (default: L2 on every pose component, as PROX without VPoser) or
+            "anatomical" (``priors.AnatomicalPosePrior``: range-of-motion-scaled deviation from
+            a relaxed neutral, spine/neck chain coupling); the stage's ``pose_prior`` weight
+            scales either.  pose_prior_config: the anatomical prior's sub-weights.  The
+            default is the measured better one (benchmarks/RESULTS.md, priors table).
+        shape_prior: "gaussian" (default: N(default shape, 0.15^2) per value) or "population"
+            (ANNY: ``priors.AnnyShapePrior``, the wheel's age-conditioned phenotype
+            calibration); SMPL-X always uses the Gaussian (betas are unit-variance: std 1).
         stature, gender: known standing height (m) / ANNY gender (0 male .. 1 female), or None.
         start_poses: start-pose candidates (``body.start_poses``) tried by the initialisation;
             "sit" only when the 2D thighs look seated (see ``seated_gate``).
@@ -139,9 +148,9 @@ class FitConfig:
     depth_rho: float = 0.2
     depth_points: int = 1000
     min_depth: float = 0.5
-    pose_prior: str = "anatomical"
+    pose_prior: str = "l2"
     pose_prior_config: PosePriorConfig = field(default_factory=PosePriorConfig)
-    shape_prior: str = "population"
+    shape_prior: str = "gaussian"
     stature: float | None = None
     gender: float | None = None
     start_poses: tuple[str, ...] = ("stand", "sit")

@@ -10,7 +10,7 @@ enters as hard constraints and contact as a cost.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -421,11 +421,29 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
                 reports.append((restore.name, rep))
         params, rep = _run_stage(model, params, stage, data, config, ctx)
         reports.append((stage.name, rep))
+    solved = list(reports)
+    polish = POLISH_SOLVERS.get(config.solver.name)
+    if polish is not None:
+        # Gauss-Newton's answer handed to SNOPT / IPOPT for a short polish of the last stage's
+        # program (same terms, hard constraints); kept only when it ends feasible.
+        last = stages[-1]
+        pol = replace(last, name=f"{last.name} polish ({polish})", max_iterations=config.solver.polish_iterations)
+        pol_params, rep = _run_stage(model, params, pol, data, config.with_(solver=replace(config.solver, name=polish)),
+                                     ctx)
+        reports.append((pol.name, rep))
+        if rep.max_violation <= config.solver.feasibility * 10:
+            params = pol_params
+            solved = reports
     fit = FrameFit(params=params, stages=reports, orientation=label)
     fit.time = time.perf_counter() - t_start
-    last = reports[-1][1]
-    fit.success = all(r.success for _, r in reports) and last.max_violation <= config.solver.feasibility * 10
+    final = solved[-1][1]
+    # A polish that stopped at its iteration limit still leaves a feasible, improved point.
+    fit.success = (all(r.success for name, r in solved if "polish" not in name)
+                   and final.max_violation <= config.solver.feasibility * 10)
     return fit
+
+
+POLISH_SOLVERS = {"gn+snopt": "snopt", "gn+ipopt": "ipopt"}
 
 
 def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, ctx: dict):
@@ -443,7 +461,7 @@ def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, 
         x0 = np.clip(layout.pack(params), lb, ub)
         if config.solver.name == "lbfgs":
             report = solve_lbfgs(state, costs, lb, ub, x0, max_iterations=stage.max_iterations)
-        elif config.solver.name == "gn":
+        elif config.solver.name == "gn" or config.solver.name in POLISH_SOLVERS:
             report = solve_gauss_newton(state, costs, constraints, lb, ub, linear, x0,
                                         max_iterations=stage.gn_iterations, feasibility=config.solver.feasibility)
         else:
