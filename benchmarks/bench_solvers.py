@@ -94,13 +94,16 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=2026)
     p.add_argument("--frames", default="0:11", help="frames per recording (4 recordings)")
     p.add_argument("--rows", default="all", help="'all' or row names separated by |")
+    p.add_argument("--ipopt-frames", default="0:2",
+                   help="frames per recording for the IPOPT-alone row (~2 min per frame on 2 cores)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--timing", default=None, help="re-fit this row alone into a fresh folder and report its times")
     args = p.parse_args(argv)
     root = dataset(args.seed, 20)
     rows = list(ROWS) if args.rows == "all" else [r.strip() for r in args.rows.split("|")]
     outdir = cache_dir("bench", f"solvers-s{args.seed}")
-    jobs = [(name, str(root), str(outdir / slug(name)), args.frames) for name in rows]
+    jobs = [(name, str(root), str(outdir / slug(name)), args.ipopt_frames if name == "ipopt" else args.frames)
+            for name in rows]
     if args.timing:
         timing_out = outdir / f"timing-{slug(args.timing)}"
         shutil.rmtree(timing_out, ignore_errors=True)
@@ -126,7 +129,8 @@ def main(argv=None) -> int:
             f"{s['v2v']:.1f}", f"{s['p_v2v']:.1f}", f"{s['pen_max_mm']:.1f}", f"{100 * s['pen_deep_share']:.0f} %",
             st["failed"], len(skipped[name]),
         ])  # fmt: skip
-    print(f"\nSolver paths, prox mode, synthetic seed {args.seed}, frames {args.frames} of each of 4 recordings; "
+    print(f"\nSolver paths, prox mode, synthetic seed {args.seed}, frames {args.frames} of each of 4 recordings "
+          f"(ipopt: {args.ipopt_frames}); "
           f"machine: {machine()}; {min(args.workers, len(jobs))} worker process(es); "
           f"wall {time.perf_counter() - t0:.0f} s")
     print(table(["solver", "frames", "median s", "p90 s", "objective (median)", "iterations (median)", "PJE",

@@ -34,7 +34,9 @@ def parse_args(argv=None):
     p.add_argument("--mode", choices=["rgb", "prox", "smplifyd", "proxd"], default="prox")
     p.add_argument("--out", type=Path, required=True, help="results folder")
     p.add_argument("--frames", default=None, help="'a:b[:step]' (0-based) or 'name1,name2' (default: all)")
-    p.add_argument("--solver", choices=list(SOLVERS), default="snopt")
+    p.add_argument("--solver", choices=list(SOLVERS), default="gn",
+                   help="gn (default: Gauss-Newton SQP, hard scene rows), gn+snopt / gn+ipopt (then a short "
+                        "SNOPT / IPOPT polish), snopt, ipopt, lbfgs (penalty baseline)")
     p.add_argument("--penetration", choices=["constraint", "penalty"], default="constraint",
                    help="non-penetration as hard constraints (default) or as a PROX-style penalty")
     p.add_argument("--self-penetration", choices=["constraint", "penalty", "off"], default="off",

@@ -33,7 +33,9 @@ def parse_args(argv=None):
     p.add_argument("--recording", nargs="+", default=["all"], help="recording name(s), or 'all'")
     p.add_argument("--frames", default=None, help="'a:b[:step]' (0-based) or 'name1,name2' per recording")
     p.add_argument("--mode", choices=["rgb", "prox", "smplifyd", "proxd"], default="prox")
-    p.add_argument("--solver", choices=list(SOLVERS), default="snopt")
+    p.add_argument("--solver", choices=list(SOLVERS), default="gn",
+                   help="gn (default: Gauss-Newton SQP, hard scene rows), gn+snopt / gn+ipopt (then a short "
+                        "SNOPT / IPOPT polish), snopt, ipopt, lbfgs (penalty baseline)")
     p.add_argument("--penetration", choices=["constraint", "penalty"], default="constraint")
     p.add_argument("--body", choices=["anny", "smplx"], default="anny")
     p.add_argument("--model-path", type=Path, default=None, help="SMPL-X model file (--body smplx)")

@@ -216,8 +216,14 @@ def phenotype_coefficients(shape: np.ndarray, mask: np.ndarray, with_jacobian: b
     dC = np.zeros((len(C), 6))
     owner = np.asarray(owner)
     dw = np.asarray(dweights)
+    # Product of the other factors by prefix and suffix products (no division: factors may be 0).
+    n_lab = factors.shape[1]
+    prefix = np.ones((len(C), n_lab + 1))
+    suffix = np.ones((len(C), n_lab + 1))
+    np.cumprod(factors, axis=1, out=prefix[:, 1:])
+    np.cumprod(factors[:, ::-1], axis=1, out=suffix[:, 1:])
     for p in np.flatnonzero((owner >= 0) & (dw != 0)):
-        others = np.prod(np.delete(factors, p, axis=1), axis=1)
+        others = prefix[:, p] * suffix[:, n_lab - 1 - p]
         dC[:, owner[p]] += others * m[:, p] * dw[p]
     return C, dC
 
@@ -273,8 +279,12 @@ class AnnyModel(BodyModel):
         Bh, Bt = a["bone_heads_blendshapes"][live], a["bone_tails_blendshapes"][live]
         heads = a["template_bone_heads"] + np.tensordot(C[live], Bh, axes=(0, 0))
         tails = a["template_bone_tails"] + np.tensordot(C[live], Bt, axes=(0, 0))
-        dheads = np.einsum("cs,cjd->jsd", dC[live], Bh)
-        dtails = np.einsum("cs,cjd->jsd", dC[live], Bt)
+        # (J, S, 3) derivatives as one float64 matrix product each (einsum over the float32
+        # bases took its slow mixed-dtype path: ~4 ms of a ~8 ms identity build).
+        dCT = dC[live].T
+        nj = Bh.shape[1]
+        dheads = (dCT @ Bh.reshape(len(live), -1).astype(float)).reshape(-1, nj, 3).transpose(1, 0, 2)
+        dtails = (dCT @ Bt.reshape(len(live), -1).astype(float)).reshape(-1, nj, 3).transpose(1, 0, 2)
         R, dR = lbs.rest_frames_from_heads_tails(
             heads.astype(float), tails.astype(float), a["bone_rolls_rotmat"].astype(float),
             a["degenerate_rotation"].astype(float), dheads, dtails, a["y_axis"].astype(float),

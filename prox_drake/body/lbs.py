@@ -129,13 +129,14 @@ def forward_kinematics(
         dRG = np.zeros((J, S, 3, 3))
         dtG = np.zeros((J, S, 3))
         dtG[0] = rest.dc - rest.dh[0] @ Rp[0].T
+    # Batched matmuls where they beat einsum (measured on ~16 tree levels of 3-21 joints).
     for front in fronts:
         par = parents[front]
         RrRp = rest.R[front] @ Rp[front]
         RF[front] = RG[par] @ RrRp
-        tF[front] = np.einsum("jab,jb->ja", RG[par], rest.h[front]) + tG[par]
+        tF[front] = (RG[par] @ rest.h[front][:, :, None])[:, :, 0] + tG[par]
         RG[front] = RF[front] @ np.swapaxes(rest.R[front], -1, -2)
-        tG[front] = tF[front] - np.einsum("jab,jb->ja", RG[front], rest.h[front])
+        tG[front] = tF[front] - (RG[front] @ rest.h[front][:, :, None])[:, :, 0]
         if shape_derivatives:
             # Forward-mode: d(F_j) from d(G_parent) and d(T_j); then d(G_j) = d(F_j T_j^-1).
             dRr = rest.dR[front]  # (n, S, 3, 3)
@@ -144,7 +145,7 @@ def forward_kinematics(
             dRF = dRG[par] @ RrRp[:, None] + RGp @ (dRr @ Rp[front][:, None])
             dtF = (
                 np.einsum("jsab,jb->jsa", dRG[par], rest.h[front])
-                + np.einsum("jab,jsb->jsa", RG[par], dh)
+                + dh @ np.swapaxes(RG[par], -1, -2)
                 + dtG[par]
             )
             RrT = np.swapaxes(rest.R[front], -1, -2)[:, None]
@@ -152,7 +153,7 @@ def forward_kinematics(
             dtG[front] = (
                 dtF
                 - np.einsum("jsab,jb->jsa", dRG[front], rest.h[front])
-                - np.einsum("jab,jsb->jsa", RG[front], dh)
+                - dh @ np.swapaxes(RG[front], -1, -2)
             )
     out = Kinematics(RF=RF, tF=tF, RG=RG, tG=tG, Rp=Rp)
     if shape_derivatives:

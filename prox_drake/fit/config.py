@@ -71,7 +71,8 @@ class SolverConfig:
     """Solver choice and options.
 
     Attributes:
-        name: "snopt" (default), "ipopt", "gn" (Gauss-Newton SQP over Drake QPs), "gn+snopt" /
+        name: "gn" (default: Gauss-Newton SQP over Drake QPs, chosen by measurement in
+            ``benchmarks/bench_solvers.py``), "snopt", "ipopt", "gn+snopt" /
             "gn+ipopt" (Gauss-Newton, then a short SNOPT / IPOPT polish of the last stage) or
             "lbfgs" (scipy L-BFGS-B on costs only: the PROX-style penalty baseline).
         polish_iterations: iteration limit of the polish (gn+snopt, gn+ipopt).
@@ -79,7 +80,7 @@ class SolverConfig:
         feasibility: constraint violation above which a binding is reported violated.
     """
 
-    name: str = "snopt"
+    name: str = "gn"
     options: tuple = ()
     feasibility: float = 1e-4
     polish_iterations: int = 30
