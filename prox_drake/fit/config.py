@@ -83,7 +83,7 @@ class SolverConfig:
     name: str = "gn"
     options: tuple = ()
     feasibility: float = 1e-4
-    polish_iterations: int = 30
+    polish_iterations: int = 15
 
     def __post_init__(self):
         if self.name not in SOLVERS:

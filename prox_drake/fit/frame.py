@@ -428,8 +428,9 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
         # program (same terms, hard constraints); kept only when it ends feasible.
         last = stages[-1]
         pol = replace(last, name=f"{last.name} polish ({polish})", max_iterations=config.solver.polish_iterations)
+        # One round: the Gauss-Newton stage already found the active vertices.
         pol_params, rep = _run_stage(model, params, pol, data, config.with_(solver=replace(config.solver, name=polish)),
-                                     ctx)
+                                     ctx, max_rounds=1)
         reports.append((pol.name, rep))
         if rep.max_violation <= config.solver.feasibility * 10:
             params = pol_params
@@ -446,13 +447,13 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
 POLISH_SOLVERS = {"gn+snopt": "snopt", "gn+ipopt": "ipopt"}
 
 
-def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, ctx: dict):
+def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, ctx: dict, max_rounds: int = 5):
     layout = _stage_layout(model, stage)
     state = FitState(model, layout, params)
     scene_on = config.uses_scene and stage.scene and data.scene is not None
     extra = np.zeros(0, dtype=int)
     t_stage = time.perf_counter()
-    for round_ in range(5):  # active-set rounds: add vertices found penetrating, re-solve
+    for round_ in range(max_rounds):  # active-set rounds: add vertices found penetrating, re-solve
         if scene_on and config.penetration != "off":
             ctx["pen_points"] = _screened_penetration_points(model, params, data.scene.sdf, ctx["pen_candidates"],
                                                              config, extra)
