@@ -2,7 +2,7 @@
 
 Tables (printed as markdown, with the machine):
 
-1. Per-frame (prox mode, Gauss-Newton) vs sequence (windows of 100 with 30 overlapping,
+1. Per-frame (prox mode, Gauss-Newton) vs sequence (windows of 30 with 10 overlapping,
    started from the per-frame fits) on walk, sit_down and stand_up recordings of
    ``--frames`` frames each: PJE, V2V (mm), jitter (mean BODY_25 keypoint acceleration, m/s^2)
    beside the ground truth's own, foot skating (m/s), deepest penetration over all frames,
@@ -297,8 +297,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seed", type=int, default=3031)
     p.add_argument("--frames", type=int, default=60, help="frames per recording (>= 60 for the acceptance)")
-    p.add_argument("--window", type=int, default=100)
-    p.add_argument("--overlap", type=int, default=30)
+    p.add_argument("--window", type=int, default=30)
+    p.add_argument("--overlap", type=int, default=10)
     p.add_argument("--scaling", default="30,60,120,240", help="sequence lengths T of the scaling table")
     p.add_argument("--missing", type=float, default=0.1, help="share of frames without a detection")
     p.add_argument("--skip", default="", help="comma-separated parts to skip: comparison, scaling, missing")

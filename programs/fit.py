@@ -48,8 +48,8 @@ def parse_args(argv=None):
     p.add_argument("--sequence", action="store_true",
                    help="fit each recording as a sequence (windows solved by Gauss-Newton; --solver then picks "
                         "the solver of the per-frame tracking that initialises them)")
-    p.add_argument("--window", type=int, default=100, help="--sequence: window length in frames")
-    p.add_argument("--overlap", type=int, default=30, help="--sequence: frames shared by neighbouring windows")
+    p.add_argument("--window", type=int, default=30, help="--sequence: window length in frames")
+    p.add_argument("--overlap", type=int, default=10, help="--sequence: frames shared by neighbouring windows")
     p.add_argument("--iterations", type=int, default=15,
                    help="--sequence: Gauss-Newton iterations per window and active-set round")
     p.add_argument("--init-results", type=Path, default=None,

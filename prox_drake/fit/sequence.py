@@ -20,8 +20,8 @@ of the banded Hessian, non-penetration rows hard and elastic), with active-set r
 the whole window as the per-frame fit does; ``sequence_program.py`` builds the same window as
 one Drake program with per-frame bindings for SNOPT/IPOPT.
 
-Long sequences run in overlapping windows (``window_plan``; default 100 frames, 30
-overlapping, as LEMO).  Each window starts from per-frame results (``init``) or from tracking
+Long sequences run in overlapping windows (``window_plan``; default 30 frames, 10
+overlapping: measured better than LEMO's 100/30 here, see ``SequenceConfig``).  Each window starts from per-frame results (``init``) or from tracking
 (a full fit of the first frame, then short warm-started fits), takes the frames it shares
 with the previous window from that window, and pins the first half of the overlap (pose,
 translation) and the shape to the previous window's result, so the join is continuous in
@@ -67,7 +67,10 @@ class SequenceConfig:
     Attributes:
         frame: the per-frame configuration (mode, term settings; its last stage's weights are
             the sequence program's per-frame weights; ``frame.stages`` also drive tracking).
-        window, overlap: window length and overlap in frames (LEMO: 100 and 30).
+        window, overlap: window length and overlap in frames.  LEMO uses 100 and 30; measured
+            here on the 60-frame synthetic walk, one 60-frame window stopped at PJE 101 mm
+            (Gauss-Newton's single damping factor stalls when a few frames are hard) against
+            69 mm with windows of 30 overlapping by 10, at about the same time per frame.
         pinned: frames at the start of a window fixed to the previous window's result
             (None: every frame the previous windows output, i.e. about half the overlap).
         keypoint_accel: weight of ``smooth keypoints`` (per (m/frame^2)^2).
@@ -87,8 +90,8 @@ class SequenceConfig:
     """
 
     frame: FitConfig = field(default_factory=FitConfig)
-    window: int = 100
-    overlap: int = 30
+    window: int = 30
+    overlap: int = 10
     pinned: int | None = None
     keypoint_accel: float = 3e5
     pose_accel: float = 30.0
