@@ -62,10 +62,43 @@ def test_unconstrained_is_newton_step():
     np.testing.assert_allclose(x, -np.linalg.solve(H, q))
 
 
-def test_gives_up_on_a_large_multiplier():
-    # min (x - 10)^2 s.t. x <= 0: the multiplier is 20; with a cap of 1 the caller's elastic
-    # QP would rather pay the slack, so the dense solver must decline.
-    H, q = np.array([[2.0]]), np.array([-20.0])
-    args = (H, q, np.array([[1.0]]), np.array([-np.inf]), np.array([0.0]), np.array([-np.inf]), np.array([np.inf]))
-    assert solve_dense_qp(*args, max_multiplier=1.0) is None
-    np.testing.assert_allclose(solve_dense_qp(*args), [0.0])
+def _clarabel_elastic(H, q, A, lo, hi, dlo, dhi, price):
+    """The elastic QP as gn.py builds it: one slack per finite row side at an l1 price."""
+    n, m = len(q), len(A)
+    prog = MathematicalProgram()
+    x = prog.NewContinuousVariables(n, "x")
+    s_lo = prog.NewContinuousVariables(m, "s_lo")
+    s_hi = prog.NewContinuousVariables(m, "s_hi")
+    prog.AddQuadraticCost(H, q, x, is_convex=True)
+    prog.AddBoundingBoxConstraint(dlo, dhi, x)
+    prog.AddBoundingBoxConstraint(0.0, 1e20, np.concatenate([s_lo, s_hi]))
+    prog.AddLinearCost(np.full(2 * m, price), np.concatenate([s_lo, s_hi]))
+    big = np.hstack([A, np.eye(m), -np.eye(m)])
+    prog.AddLinearConstraint(big, np.where(np.isfinite(lo), lo, -1e20), np.where(np.isfinite(hi), hi, 1e20),
+                             np.concatenate([x, s_lo, s_hi]))
+    result = ClarabelSolver().Solve(prog)
+    assert result.is_success()
+    return result.GetSolution(x), result.get_optimal_cost()
+
+
+def test_elastic_rows_match_the_slack_qp():
+    """With an l1 price, rows whose multiplier would exceed it are left violated: the answer is
+    the elastic QP's (slacks eliminated), including infeasible row sets."""
+    answered = 0
+    for seed in range(20):
+        rng = np.random.default_rng(100 + seed)
+        n, m = int(rng.integers(5, 25)), int(rng.integers(5, 40))
+        H, q, A, lo, hi, _, _ = _problem(rng, n, m)
+        lo[: m // 3] += 3.0  # many rows far from the unconstrained step, some in conflict
+        dlo, dhi = np.full(n, -2.0), np.full(n, 2.0)
+        price = float(rng.uniform(0.5, 5.0))
+        x = solve_dense_qp(H, q, A, lo, hi, dlo, dhi, elastic_price=price)
+        if x is None:
+            continue
+        answered += 1
+        x_ref, f_ref = _clarabel_elastic(H, q, A, lo, hi, dlo, dhi, price)
+        viol = lambda y: np.maximum(lo - A @ y, 0).sum() + np.maximum(A @ y - hi, 0).sum()  # noqa: E731
+        f = 0.5 * x @ H @ x + q @ x + price * viol(x)
+        assert f <= f_ref + 1e-6 * max(1.0, abs(f_ref))
+        np.testing.assert_allclose(x, x_ref, atol=1e-4)
+    assert answered >= 16

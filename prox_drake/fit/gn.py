@@ -130,11 +130,10 @@ def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight
     """Solve the step QP as a Drake MathematicalProgram; None if the QP failed.
 
     Single frames (n <= DENSE_LIMIT) first try the dense active-set solver (``dense_qp.py``)
-    on the QP with hard rows: its answer is the exact minimiser, which is also the elastic
-    QP's (zero slacks) as long as no multiplier exceeds the slack price.  Clarabel solves the
-    elastic QP when the active-set solver declines (measured on 20 benchmark frames: 81 % of
-    the step QPs answered by the active set; Clarabel took 8-12 ms per step QP, ~30 % of a
-    frame's fit).
+    on the same elastic QP with its slacks eliminated (rows priced at ``elastic_weight``): its
+    answer is the exact minimiser.  Clarabel solves the QP when the active-set solver declines
+    (it does on a few per cent of the steps; Clarabel took 8-12 ms per step QP, up to ~100 ms
+    from inside furniture, ~30 % of a frame's fit before).
     """
     floor = 1e-6 * max(diag.max(initial=1.0), 1.0)
     if n <= DENSE_LIMIT:
@@ -188,8 +187,9 @@ def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight
 
 
 def _dense_step(H, q, cons, dlo, dhi, n, elastic_weight):
-    """The single-frame step QP by the dense active-set solver (``dense_qp.py``), hard rows;
-    None when it gives up (then Clarabel solves the elastic QP)."""
+    """The single-frame elastic step QP by the dense active-set solver (``dense_qp.py``, the
+    slacks eliminated: rows priced at ``elastic_weight``); None when it gives up (then
+    Clarabel solves the QP with its slack variables)."""
     rows = [(b, g, G, lo, hi) for b, g, G, lo, hi in cons if len(g)]
     m = sum(len(g) for _, g, _, _, _ in rows)
     A = np.zeros((m, n))
@@ -199,8 +199,7 @@ def _dense_step(H, q, cons, dlo, dhi, n, elastic_weight):
         A[k:k + len(g), b.vars] = G
         clo[k:k + len(g)], chi[k:k + len(g)] = lo - g, hi - g
         k += len(g)
-    # Multipliers above the elastic price: the elastic QP would rather pay the slack.
-    return solve_dense_qp(H, q, A, clo, chi, dlo, dhi, max_multiplier=elastic_weight)
+    return solve_dense_qp(H, q, A, clo, chi, dlo, dhi, elastic_price=elastic_weight)
 
 
 def solve_gauss_newton(state, costs, constraints, lb, ub, linear, x0, max_iterations: int = 30,
