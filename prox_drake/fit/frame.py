@@ -425,14 +425,20 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
     polish = POLISH_SOLVERS.get(config.solver.name)
     if polish is not None:
         # Gauss-Newton's answer handed to SNOPT / IPOPT for a short polish of the last stage's
-        # program (same terms, hard constraints); kept only when it ends feasible.
+        # program (same terms, hard constraints); kept only when it ends feasible, every skin
+        # vertex included.
         last = stages[-1]
         pol = replace(last, name=f"{last.name} polish ({polish})", max_iterations=config.solver.polish_iterations)
         # One round: the Gauss-Newton stage already found the active vertices.
         pol_params, rep = _run_stage(model, params, pol, data, config.with_(solver=replace(config.solver, name=polish)),
                                      ctx, max_rounds=1)
         reports.append((pol.name, rep))
-        if rep.max_violation <= config.solver.feasibility * 10:
+        feasible = rep.max_violation <= config.solver.feasibility * 10
+        if feasible and last.scene and config.uses_scene and data.scene is not None and config.penetration != "off":
+            # Its rows were the Gauss-Newton stage's active set: check every skin vertex.
+            feasible = (_max_penetration(model, pol_params, data.scene.sdf, model.surface_ids)
+                        <= config.penetration_tolerance + 1e-3)
+        if feasible:
             params = pol_params
             solved = reports
     fit = FrameFit(params=params, stages=reports, orientation=label)
