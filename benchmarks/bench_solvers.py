@@ -98,6 +98,8 @@ def main(argv=None) -> int:
                    help="frames per recording for the IPOPT-alone row (~2 min per frame on 2 cores)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--timing", default=None, help="re-fit this row alone into a fresh folder and report its times")
+    p.add_argument("--report-only", action="store_true",
+                   help="fit nothing: tabulate the results already written (frames without one count as unfinished)")
     args = p.parse_args(argv)
     root = dataset(args.seed, 20)
     rows = list(ROWS) if args.rows == "all" else [r.strip() for r in args.rows.split("|")]
@@ -110,7 +112,9 @@ def main(argv=None) -> int:
         jobs = [(args.timing, str(root), str(timing_out), args.frames)]
         rows = [args.timing]
     t0 = time.perf_counter()
-    if len(jobs) == 1 or args.workers == 1:
+    if args.report_only:
+        skipped = {name: [] for name in rows}
+    elif len(jobs) == 1 or args.workers == 1:
         skipped = dict(run_row(job) for job in jobs)
     else:
         with ProcessPoolExecutor(max_workers=args.workers) as pool:
