@@ -117,7 +117,8 @@ def _rows(root: Path, methods: dict[str, Path], per_frame_dir: Path | None = Non
                 "jitter": sq.get("jitter"), "gt_jitter": sq.get("gt_jitter"), "skating": sq.get("skating"),
                 "pen_max": max(pf[f]["pen_max_mm"] for f in frames),
                 "deep": float(np.mean([pf[f]["pen_deep"] for f in frames])),
-                "s_frame": float(np.mean(t)), "s_total": float(np.mean(total)), "missing": len(rep["missing"]),
+                "s_frame": float(np.mean(t)), "s_total": float(np.mean(total)),
+                "missing": sum(m.startswith(rec + "/") for m in rep["missing"]),
             })  # fmt: skip
     return rows
 
