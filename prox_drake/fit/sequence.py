@@ -28,7 +28,8 @@ translation) and the shape to the previous window's result, so the join is conti
 position, velocity and acceleration: the frames after the join are fitted with the
 acceleration terms reaching into the pinned ones.  A window keeps (outputs) its frames from
 the middle of the overlap with the previous window to the middle of the next overlap.
-Windows are independent programs, so memory is bounded by one window.
+Windows are independent programs, so their memory is bounded by one window (the body
+model's PointSet cache, one entry per screened vertex set, still grows with the frames fitted).
 
 Frames without a usable detection (``None``) get no keypoint term but keep the priors and the
 scene terms (non-penetration, contact); the temporal terms bridge them, starting from an
