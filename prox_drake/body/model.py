@@ -22,6 +22,8 @@ import numpy as np
 
 from prox_drake.body import lbs
 
+POINT_SET_CACHE = 24  # point sets kept per model (see vertex_points)
+
 BODY25_NAMES = (
     "Nose", "Neck", "RShoulder", "RElbow", "RWrist", "LShoulder", "LElbow", "LWrist",
     "MidHip", "RHip", "RKnee", "RAnkle", "LHip", "LKnee", "LAnkle", "REye", "LEye",
@@ -214,7 +216,10 @@ class BodyModel:
                 idx=self._skin_idx[ids], w=self._skin_w[ids], P0=self._template[ids, None, :],
                 basis=basis, name=f"{len(ids)} vertices", ids=ids,
             )
-            if len(self._point_sets) > 256:  # bounded: drop the oldest
+            # Bounded (drop the oldest): a point set holds its slice of the shape basis (ANNY:
+            # ~7 MB for ~1 000 vertices) and every frame's screened non-penetration set is new,
+            # so 256 entries let a long recording grow by ~1 GB (measured in bench_sequence).
+            if len(self._point_sets) > POINT_SET_CACHE:
                 self._point_sets.pop(next(iter(self._point_sets)))
             self._point_sets[key] = hit
         return hit
