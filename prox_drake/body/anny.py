@@ -46,7 +46,8 @@ _ANCHORS = {
     "cupsize": np.array([0.0, 0.5, 1.0]),
     "firmness": np.array([0.0, 0.5, 1.0]),
 }
-# Adult by default: age 0.8 is ~25 years on the wheel's calibration (0.67 = 16 y, 0.83 = 64 y).
+# Adult by default: age 0.8 is ~41 years on the wheel's calibration (linear between 0.77 = 18 y and
+# 0.83 = 64 y; 0.67 = 16 y).
 DEFAULT_SHAPE = np.array([0.5, 0.8, 0.55, 0.55, 0.5, 0.5])
 ADULT_BOUNDS = np.array([[0.0, 1.0], [0.67, 1.0], [0.0, 1.0], [0.0, 1.0], [0.2, 0.8], [0.0, 1.0]])
 # COCO-WholeBody body+foot rows of the wheel's keypoint regressor, by BODY_25 name.

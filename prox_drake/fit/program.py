@@ -143,10 +143,10 @@ class SolveReport:
     rounds: int = 1
 
 
-def solve(program: Program, x0: np.ndarray, solver: str = "snopt", options: dict | None = None,
-          feasibility: float = 1e-4) -> SolveReport:
-    """Solve with SNOPT (default) or IPOPT from ``x0``; report per-term costs and violations."""
-    options = dict(options or {})
+def run_nlp(prog, x0: np.ndarray, solver: str = "snopt", options: dict | None = None, label: str = ""):
+    """Solve a MathematicalProgram with SNOPT or IPOPT (our default tolerances, overridden by
+    ``options``) from ``x0``.  Returns (result, wall seconds, iterations from the solver's log,
+    status string)."""
     opts = SolverOptions()
     if solver == "snopt":
         s = SnoptSolver()
@@ -157,22 +157,31 @@ def solve(program: Program, x0: np.ndarray, solver: str = "snopt", options: dict
         defaults = {"max_iter": 300, "tol": 1e-4, "constr_viol_tol": 1e-5, "print_level": 0}
     else:
         raise ValueError(f"unknown solver {solver!r} (snopt or ipopt)")
-    defaults.update(options)
+    defaults.update(options or {})
     for key, value in defaults.items():
         opts.SetOption(s.solver_id(), key, value)
-    fd, log = tempfile.mkstemp(prefix=f"{solver}_", suffix=".log")
+    fd, log = tempfile.mkstemp(prefix=f"{solver}_{label}", suffix=".log")
     os.close(fd)
     opts.SetOption(CommonSolverOption.kPrintFileName, log)
     t0 = time.perf_counter()
-    result = s.Solve(program.prog, np.asarray(x0, float), opts)
-    elapsed = time.perf_counter() - t0
-    iterations = _iterations_from_log(log, solver)
-    os.unlink(log)
-    x = result.GetSolution(program.x)
+    try:
+        result = s.Solve(prog, np.asarray(x0, float), opts)
+        elapsed = time.perf_counter() - t0
+        iterations = _iterations_from_log(log, solver)
+    finally:
+        os.unlink(log)
     if solver == "snopt":
         status = f"SNOPT info {result.get_solver_details().info}"
     else:
         status = result.get_solver_details().ConvertStatusToString()
+    return result, elapsed, iterations, status
+
+
+def solve(program: Program, x0: np.ndarray, solver: str = "snopt", options: dict | None = None,
+          feasibility: float = 1e-4) -> SolveReport:
+    """Solve with SNOPT (default) or IPOPT from ``x0``; report per-term costs and violations."""
+    result, elapsed, iterations, status = run_nlp(program.prog, x0, solver, options)
+    x = result.GetSolution(program.x)
     cost_terms = {}
     for block, _ in program.costs:
         r, _ = block.residuals(x, with_jacobian=False)

@@ -14,17 +14,14 @@ solvers on small windows.
 
 from __future__ import annotations
 
-import os
-import tempfile
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, InitializeAutoDiff
-from pydrake.solvers import CommonSolverOption, IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions
+from pydrake.solvers import MathematicalProgram
 
 from prox_drake.fit.blocks import LinearBlock
-from prox_drake.fit.program import SolveReport
+from prox_drake.fit.program import SolveReport, run_nlp
 from prox_drake.fit.sequence import WindowProblem
 
 
@@ -112,31 +109,8 @@ def solve_window_program(wp: WindowProgram, x0: np.ndarray | None = None, solver
     """Solve with IPOPT (default; measured better than SNOPT on thousands of variables) or
     SNOPT from ``x0`` (default: the problem's start); report cost per term and violations."""
     x0 = wp.problem.x0 if x0 is None else np.asarray(x0, float)
-    opts = SolverOptions()
-    if solver == "snopt":
-        s = SnoptSolver()
-        defaults = {"Major optimality tolerance": 1e-4, "Major feasibility tolerance": 1e-5,
-                    "Major iterations limit": 300, "Iterations limit": 100000}
-    elif solver == "ipopt":
-        s = IpoptSolver()
-        defaults = {"max_iter": 300, "tol": 1e-4, "constr_viol_tol": 1e-5, "print_level": 0}
-    else:
-        raise ValueError(f"unknown solver {solver!r} (snopt or ipopt)")
-    defaults.update(options or {})
-    for key, value in defaults.items():
-        opts.SetOption(s.solver_id(), key, value)
-    fd, log = tempfile.mkstemp(prefix=f"{solver}_window_", suffix=".log")
-    os.close(fd)
-    opts.SetOption(CommonSolverOption.kPrintFileName, log)
-    t0 = time.perf_counter()
-    try:
-        result = s.Solve(wp.prog, x0, opts)
-    finally:
-        os.unlink(log)
-    elapsed = time.perf_counter() - t0
+    result, elapsed, iterations, status = run_nlp(wp.prog, x0, solver, options, label="window_")
     x = result.GetSolution(wp.x)
-    status = (f"SNOPT info {result.get_solver_details().info}" if solver == "snopt"
-              else result.get_solver_details().ConvertStatusToString())
     cost_terms: dict = {}
     for block, _ in wp.costs:
         r, _ = block.residuals(x, with_jacobian=False)
@@ -152,5 +126,5 @@ def solve_window_program(wp: WindowProgram, x0: np.ndarray | None = None, solver
         worst = max(worst, v)
         if v > feasibility:
             violated.append(b.evaluator().get_description())
-    return SolveReport(x=x, success=bool(result.is_success()), status=status, solver=solver, iterations=-1,
+    return SolveReport(x=x, success=bool(result.is_success()), status=status, solver=solver, iterations=iterations,
                        time=elapsed, cost_terms=cost_terms, max_violation=worst, violated=violated)
