@@ -15,8 +15,12 @@ its block sparsity.  ``D_g`` is Marquardt's scaling (``sqrt(diag(J^T J))`` withi
 group, e.g. one group per frame).  Constraint rows are elastic (a slack at an l1 price, as
 SNOPT's elastic mode), so the QP stays feasible from a body started inside furniture.  A step
 is accepted when the l1 merit ``f + mu * violation`` decreases; lambda then shrinks, otherwise
-it grows and the QP is re-solved.  Stops when the relative cost decrease (or the step) is
-small and the constraints hold, or at ``max_iterations``.
+it grows and the QP is re-solved.  Convergence ("converged"): after an accepted step, the worst
+constraint violation is at most ``feasibility`` (1e-4) and either the cost decrease is at most
+``ftol`` (1e-4) times the cost or the step is at most ``xtol`` (1e-6) times ``1 + |x|``.  Other
+ends: "no descent" (eight damping increases found no merit decrease) and "max iterations"
+(``max_iterations``, per stage ``Stage.gn_iterations``); the report carries the status, the
+iteration count, the time, the cost per term and the violated bindings.
 
 Clarabel over OSQP: on a body started inside furniture OSQP hit its iteration limit on a third
 of the step QPs, Clarabel on none (~30 ms per QP with ~700 rows).
