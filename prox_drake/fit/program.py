@@ -30,7 +30,7 @@ from prox_drake.fit.state import FitState
 from prox_drake.fit.terms import Term
 
 
-def _split(z):
+def split_autodiff(z):
     """Values and seed of a binding's argument (float array or AutoDiffXd array)."""
     if z.dtype == object:
         return ExtractValue(z).reshape(-1), ExtractGradient(z)
@@ -79,7 +79,7 @@ def build_program(state: FitState, costs: list[Term], constraints: list[Term], l
         b = prog.AddLinearConstraint(A, lo, hi, x[term.variables(layout)])
         b.evaluator().set_description(term.name)
     for block in frame_blocks(state, costs, [], [])[0]:
-        b = prog.AddCost(_cost_function(block), x[block.vars])
+        b = prog.AddCost(block_cost_function(block), x[block.vars])
         b.evaluator().set_description(block.name)
         out.costs.append((block, b))
     for term in constraints:
@@ -91,13 +91,13 @@ def build_program(state: FitState, costs: list[Term], constraints: list[Term], l
     return out
 
 
-def _cost_function(block: FrameBlock):
+def block_cost_function(block, size: int | None = None):
     """Drake callback of one cost block: ``|r|^2`` and its gradient ``2 r^T J`` on the block's
-    variables (the block maps them into the frame vector)."""
-    x = np.zeros(block.state.layout.size)
+    variables (the block maps them into a vector of ``size``: default its frame's layout)."""
+    x = np.zeros(block.state.layout.size if size is None else size)
 
     def f(z):
-        v, seed = _split(z)
+        v, seed = split_autodiff(z)
         x[block.vars] = v
         r, J = block.residuals(x, with_jacobian=seed is not None)
         if seed is None:
@@ -109,7 +109,7 @@ def _cost_function(block: FrameBlock):
 
 def _constraint_function(term: Term, state: FitState, vars_: np.ndarray):
     def f(z):
-        v, seed = _split(z)
+        v, seed = split_autodiff(z)
         g, J = term.values(state.at(v))
         if seed is None:
             return g

@@ -17,11 +17,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.autodiffutils import InitializeAutoDiff
 from pydrake.solvers import MathematicalProgram
 
 from prox_drake.fit.blocks import LinearBlock
-from prox_drake.fit.program import SolveReport, run_nlp
+from prox_drake.fit.program import SolveReport, block_cost_function, run_nlp, split_autodiff
 from prox_drake.fit.sequence import WindowProblem
 
 
@@ -41,32 +41,11 @@ class WindowProgram:
     constraints: list = field(default_factory=list)
 
 
-def _split(z):
-    if z.dtype == object:
-        return ExtractValue(z).reshape(-1), ExtractGradient(z)
-    return np.asarray(z, dtype=float), None
-
-
-def _cost_function(block, size: int):
-    """``|r|^2`` of a block over its variables, gradient ``2 r^T J`` through Drake's seed."""
-    x = np.zeros(size)
-
-    def f(z):
-        v, seed = _split(z)
-        x[block.vars] = v
-        r, J = block.residuals(x, with_jacobian=seed is not None)
-        if seed is None:
-            return float(r @ r)
-        return AutoDiffXd(float(r @ r), (2.0 * r @ J) @ seed)
-
-    return f
-
-
 def _constraint_function(block, size: int):
     x = np.zeros(size)
 
     def f(z):
-        v, seed = _split(z)
+        v, seed = split_autodiff(z)
         x[block.vars] = v
         g, G = block.values(x, with_jacobian=seed is not None)
         if seed is None:
@@ -90,7 +69,7 @@ def build_window_program(problem: WindowProblem) -> WindowProgram:
         if len(idx):
             prog.AddBoundingBoxConstraint(lb[idx], ub[idx], x[idx]).evaluator().set_description(name)
     for block, t in zip(problem.cost_blocks, problem.cost_frames):
-        b = prog.AddCost(_cost_function(block, win.size), x[block.vars])
+        b = prog.AddCost(block_cost_function(block, win.size), x[block.vars])
         b.evaluator().set_description(f"{block.name} [frame {t}]" if t >= 0 else block.name)
         out.costs.append((block, b))
     for block, t in zip(problem.con_blocks, problem.con_frames):
