@@ -157,7 +157,7 @@ def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight
     prog = MathematicalProgram()
     dx = prog.NewContinuousVariables(n, "dx")
     if n <= DENSE_LIMIT:
-        prog.AddQuadraticCost(H, q, dx, is_convex=True)
+        prog.AddQuadraticCost(H, q, dx, is_convex=True).evaluator().set_description("GN model (damped)")
     else:
         # Sequence windows: the blocks and the Marquardt damping summed into one binding per
         # frame (its own variables, later frames it couples with, the shared shape); the same
@@ -165,7 +165,8 @@ def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight
         for Q, q_blk, v, owner in row_blocks(costs, groups, n, 2.0 * lam * np.maximum(diag, floor)):
             prog.AddQuadraticCost(Q, q_blk, dx[v], is_convex=True).evaluator().set_description(
                 f"GN model, variable group {owner}")
-    prog.AddBoundingBoxConstraint(np.where(np.isfinite(dlo), dlo, -1e20), np.where(np.isfinite(dhi), dhi, 1e20), dx)
+    prog.AddBoundingBoxConstraint(np.where(np.isfinite(dlo), dlo, -1e20), np.where(np.isfinite(dhi), dhi, 1e20),
+                                  dx).evaluator().set_description("step bounds (joint and shape limits)")
     for b, g, G, lo, hi in cons:
         if len(g) == 0:
             continue
@@ -178,12 +179,13 @@ def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight
         lo_rows, hi_rows = np.flatnonzero(np.isfinite(lo)), np.flatnonzero(np.isfinite(hi))
         k = len(lo_rows) + len(hi_rows)
         s = prog.NewContinuousVariables(k, "s")
-        prog.AddBoundingBoxConstraint(0.0, 1e20, s)
-        prog.AddLinearCost(np.full(k, elastic_weight), s)
+        prog.AddBoundingBoxConstraint(0.0, 1e20, s).evaluator().set_description(f"{b.name} slacks >= 0")
+        prog.AddLinearCost(np.full(k, elastic_weight), s).evaluator().set_description(f"{b.name} slack price")
         S = sp.csc_matrix((np.concatenate([np.ones(len(lo_rows)), -np.ones(len(hi_rows))]),
                            (np.concatenate([lo_rows, hi_rows]), np.arange(k))), shape=(m, k))
         A = sp.hstack([sp.csc_matrix(G), S], format="csc")
-        prog.AddLinearConstraint(A, clo, chi, np.concatenate([dx[b.vars], s]))
+        prog.AddLinearConstraint(A, clo, chi, np.concatenate([dx[b.vars], s])).evaluator().set_description(
+            f"{b.name} (linearised, elastic)")
     result = solver.Solve(prog)
     if not result.is_success():
         return None
