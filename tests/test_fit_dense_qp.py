@@ -1,7 +1,6 @@
 """The dense active-set QP solver against Clarabel (through Drake) on random convex QPs."""
 
 import numpy as np
-import pytest
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 
 from prox_drake.fit.dense_qp import solve_dense_qp

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from prox_drake.body import FitLayout, LayoutSpec, load_body_model
+from prox_drake.body import load_body_model
 from prox_drake.fit import sequence as S
 from prox_drake.fit.config import FitConfig, SolverConfig
 from prox_drake.fit.hessian import row_blocks

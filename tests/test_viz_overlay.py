@@ -31,12 +31,17 @@ def fitted(tmp_path_factory):
     return ds, base / "out", rec
 
 
-def test_drawn_keypoints_match_fit_reprojection(fitted):
+def _first_result(fitted):
+    """(dataset, frame, its fit result, camera) of the fitted recording's first frame."""
     ds_dir, out, rec = fitted
     ds = ProxDataset(ds_dir)
     frame = ds.frames(rec)[0]
-    res = read_frame_result(out, rec, frame)
-    cam = ds.camera(ds.scene_of(rec))
+    return ds, frame, read_frame_result(out, rec, frame), ds.camera(ds.scene_of(rec))
+
+
+def test_drawn_keypoints_match_fit_reprojection(fitted):
+    ds, frame, res, cam = _first_result(fitted)
+    rec = fitted[2]
     expected, z = cam.project(res.keypoints.astype(float))  # the fit's reprojection
     assert np.all(z > 0)
     image = ds.read_color(rec, frame)
@@ -69,11 +74,7 @@ def test_drawn_keypoints_match_fit_reprojection(fitted):
 
 
 def test_overlay_scales_with_the_image(fitted):
-    ds_dir, out, rec = fitted
-    ds = ProxDataset(ds_dir)
-    frame = ds.frames(rec)[0]
-    res = read_frame_result(out, rec, frame)
-    cam = ds.camera(ds.scene_of(rec))
+    _, _, res, cam = _first_result(fitted)
     small = np.zeros((cam.height // 2, cam.width // 2, 3), np.uint8)
     ov = draw_overlay(small, cam, keypoints3d=res.keypoints, scale=0.5)
     np.testing.assert_allclose(ov.fitted_uv, 0.5 * project_keypoints(cam, res.keypoints), atol=1e-9)

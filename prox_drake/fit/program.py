@@ -25,7 +25,7 @@ from pydrake.solvers import (
     SolverOptions,
 )
 
-from prox_drake.fit.blocks import FrameBlock, frame_blocks
+from prox_drake.fit.blocks import frame_blocks
 from prox_drake.fit.state import FitState
 from prox_drake.fit.terms import Term
 
@@ -82,12 +82,11 @@ def build_program(state: FitState, costs: list[Term], constraints: list[Term], l
         b = prog.AddCost(block_cost_function(block), x[block.vars])
         b.evaluator().set_description(block.name)
         out.costs.append((block, b))
-    for term in constraints:
-        vars_ = term.variables(layout)
-        lo, hi = term.bounds()
-        b = prog.AddConstraint(_constraint_function(term, state, vars_), lo, hi, x[vars_])
-        b.evaluator().set_description(term.name)
-        out.constraints.append((term, b))
+    for block in frame_blocks(state, [], constraints, [])[1]:
+        lo, hi = block.bounds()
+        b = prog.AddConstraint(block_constraint_function(block), lo, hi, x[block.vars])
+        b.evaluator().set_description(block.name)
+        out.constraints.append((block, b))
     return out
 
 
@@ -107,15 +106,43 @@ def block_cost_function(block, size: int | None = None):
     return f
 
 
-def _constraint_function(term: Term, state: FitState, vars_: np.ndarray):
+def block_constraint_function(block, size: int | None = None):
+    """Drake callback of one constraint block: its values ``g`` and Jacobian ``G`` on the
+    block's variables (mapped into a vector of ``size``: default its frame's layout)."""
+    x = np.zeros(block.state.layout.size if size is None else size)
+
     def f(z):
         v, seed = split_autodiff(z)
-        g, J = term.values(state.at(v))
+        x[block.vars] = v
+        g, G = block.values(x, with_jacobian=seed is not None)
         if seed is None:
             return g
-        return InitializeAutoDiff(g, J @ seed)
+        return InitializeAutoDiff(g, G @ seed)
 
     return f
+
+
+def cost_per_term(costs, x: np.ndarray) -> dict:
+    """``{term name: sum of |r|^2}`` over (cost block, binding) pairs at ``x``."""
+    out: dict = {}
+    for block, _ in costs:
+        r, _ = block.residuals(x, with_jacobian=False)
+        out[block.name] = out.get(block.name, 0.0) + float(r @ r)
+    return out
+
+
+def block_violations(constraints, x: np.ndarray, feasibility: float) -> tuple[float, list[str]]:
+    """Largest violation over (constraint block, binding) pairs at ``x`` and the descriptions
+    of the bindings violated by more than ``feasibility``."""
+    worst, names = 0.0, []
+    for block, b in constraints:
+        g, _ = block.values(x, with_jacobian=False)
+        lo, hi = block.bounds()
+        v = float(max(np.max(lo - g, initial=0.0), np.max(g - hi, initial=0.0)))
+        worst = max(worst, v)
+        if v > feasibility:
+            names.append(b.evaluator().get_description())
+    return worst, names
 
 
 @dataclass
@@ -182,10 +209,7 @@ def solve(program: Program, x0: np.ndarray, solver: str = "snopt", options: dict
     """Solve with SNOPT (default) or IPOPT from ``x0``; report per-term costs and violations."""
     result, elapsed, iterations, status = run_nlp(program.prog, x0, solver, options)
     x = result.GetSolution(program.x)
-    cost_terms = {}
-    for block, _ in program.costs:
-        r, _ = block.residuals(x, with_jacobian=False)
-        cost_terms[block.name] = cost_terms.get(block.name, 0.0) + float(r @ r)
+    cost_terms = cost_per_term(program.costs, x)
     max_violation, violated = _violations(program, x, feasibility)
     return SolveReport(x=x, success=bool(result.is_success()), status=status, solver=solver,
                        iterations=iterations, time=elapsed, cost_terms=cost_terms,
@@ -201,15 +225,8 @@ def _violations(program: Program, x: np.ndarray, feasibility: float):
         worst = max(worst, v)
         if v > feasibility:
             names.append("joint and shape limits")
-    state = program.state.at(x)
-    for term, b in program.constraints:
-        g, _ = term.values(state)
-        lo, hi = term.bounds()
-        v = float(max(np.max(lo - g, initial=0.0), np.max(g - hi, initial=0.0)))
-        worst = max(worst, v)
-        if v > feasibility:
-            names.append(term.name)
-    return worst, names
+    rows_worst, rows_violated = block_violations(program.constraints, x, feasibility)
+    return max(worst, rows_worst), names + rows_violated
 
 
 def _iterations_from_log(path: str, solver: str) -> int:

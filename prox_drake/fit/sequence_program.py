@@ -17,11 +17,17 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.autodiffutils import InitializeAutoDiff
 from pydrake.solvers import MathematicalProgram
 
 from prox_drake.fit.blocks import LinearBlock
-from prox_drake.fit.program import SolveReport, block_cost_function, run_nlp, split_autodiff
+from prox_drake.fit.program import (
+    SolveReport,
+    block_constraint_function,
+    block_cost_function,
+    block_violations,
+    cost_per_term,
+    run_nlp,
+)
 from prox_drake.fit.sequence import WindowProblem
 
 
@@ -39,20 +45,6 @@ class WindowProgram:
     problem: WindowProblem
     costs: list = field(default_factory=list)
     constraints: list = field(default_factory=list)
-
-
-def _constraint_function(block, size: int):
-    x = np.zeros(size)
-
-    def f(z):
-        v, seed = split_autodiff(z)
-        x[block.vars] = v
-        g, G = block.values(x, with_jacobian=seed is not None)
-        if seed is None:
-            return g
-        return InitializeAutoDiff(g, G @ seed)
-
-    return f
 
 
 def build_window_program(problem: WindowProblem) -> WindowProgram:
@@ -77,7 +69,7 @@ def build_window_program(problem: WindowProblem) -> WindowProgram:
         if isinstance(block, LinearBlock):
             b = prog.AddLinearConstraint(block.A, lo, hi, x[block.vars])
         else:
-            b = prog.AddConstraint(_constraint_function(block, win.size), lo, hi, x[block.vars])
+            b = prog.AddConstraint(block_constraint_function(block, win.size), lo, hi, x[block.vars])
         b.evaluator().set_description(f"{block.name} [frame {t}]")
         out.constraints.append((block, b))
     return out
@@ -90,20 +82,12 @@ def solve_window_program(wp: WindowProgram, x0: np.ndarray | None = None, solver
     x0 = wp.problem.x0 if x0 is None else np.asarray(x0, float)
     result, elapsed, iterations, status = run_nlp(wp.prog, x0, solver, options, label="window_")
     x = result.GetSolution(wp.x)
-    cost_terms: dict = {}
-    for block, _ in wp.costs:
-        r, _ = block.residuals(x, with_jacobian=False)
-        cost_terms[block.name] = cost_terms.get(block.name, 0.0) + float(r @ r)
+    cost_terms = cost_per_term(wp.costs, x)
     lb, ub = wp.problem.lb, wp.problem.ub
     worst = float(max(np.max(np.where(np.isfinite(lb), lb - x, 0.0), initial=0.0),
                       np.max(np.where(np.isfinite(ub), x - ub, 0.0), initial=0.0)))
     violated = ["joint limits"] if worst > feasibility else []
-    for block, b in wp.constraints:
-        g, _ = block.values(x, with_jacobian=False)
-        lo, hi = block.bounds()
-        v = float(max(np.max(lo - g, initial=0.0), np.max(g - hi, initial=0.0)))
-        worst = max(worst, v)
-        if v > feasibility:
-            violated.append(b.evaluator().get_description())
+    rows_worst, rows_violated = block_violations(wp.constraints, x, feasibility)
+    worst, violated = max(worst, rows_worst), violated + rows_violated
     return SolveReport(x=x, success=bool(result.is_success()), status=status, solver=solver, iterations=iterations,
                        time=elapsed, cost_terms=cost_terms, max_violation=worst, violated=violated)

@@ -198,6 +198,11 @@ class UprightPrior(Term):
         return u - self.world_up, J
 
 
+def _translation_vars(layout: FitLayout) -> np.ndarray:
+    """Indices of the translation variables of ``layout``'s vector (the root-position terms)."""
+    return np.arange(layout.translation_slice.start, layout.translation_slice.stop)
+
+
 def _hat(v):
     return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
 
@@ -215,7 +220,7 @@ class TranslationAnchor(Term):
     name: str = "init depth anchor"
 
     def variables(self, layout):
-        return np.arange(self.layout.translation_slice.start, self.layout.translation_slice.stop)
+        return _translation_vars(self.layout)
 
     def residuals(self, state: FitState):
         axis = self.camera.R_WC[:, 2]  # camera z in world
@@ -392,7 +397,7 @@ class InFrontOfCamera(Term):
     is_cost: bool = False
 
     def variables(self, layout):
-        return np.arange(self.layout.translation_slice.start, self.layout.translation_slice.stop)
+        return _translation_vars(self.layout)
 
     def linear(self):
         """(A (1, 3), lb (1,), ub (1,)) on the translation variables."""
@@ -414,7 +419,7 @@ class InsideBox(Term):
     is_cost: bool = False
 
     def variables(self, layout):
-        return np.arange(self.layout.translation_slice.start, self.layout.translation_slice.stop)
+        return _translation_vars(self.layout)
 
     def linear(self):
         """(A (3, 3), lb (3,), ub (3,)) on the translation variables: lo <= t + offset <= hi."""
