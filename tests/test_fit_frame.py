@@ -170,3 +170,28 @@ def test_gauss_newton_then_snopt_polish_reports_both(model, scene, camera):
 def test_unknown_solver_is_refused():
     with pytest.raises(ValueError, match="solver must be one of"):
         SolverConfig(name="newton")
+
+
+def test_pose_prior_centres_on_the_nearest_mode(model, scene):
+    """The L2 pose prior's mean is the mode nearest the stage's start: the rest pose for a
+    standing body, the seated start pose for a seated one; one mode means always that one."""
+    from prox_drake.body.start_poses import start_pose
+    from prox_drake.fit.frame import nearest_pose_mode
+
+    config = FitConfig(mode="rgb")
+    assert np.array_equal(nearest_pose_mode(model, model.rest_params().pose, config), start_pose(model, "stand"))
+    seated = _seated(model, scene).pose
+    assert np.array_equal(nearest_pose_mode(model, seated, config), start_pose(model, "sit"))
+    only_stand = config.with_(pose_prior_modes=("stand",))
+    assert np.array_equal(nearest_pose_mode(model, seated, only_stand), start_pose(model, "stand"))
+
+
+def test_seated_body_is_fitted_seated_from_the_rest_pose(model, scene, camera):
+    """From the standing rest pose (no warm start), keypoints of a seated body: the seated
+    candidate wins the comparison and the thighs end flexed near the truth."""
+    gt = _seated(model, scene)
+    fit = fit_frame(model, FrameData(_observe(model, gt, camera, noise=2.0), camera), FitConfig(mode="rgb"))
+    assert "seated" in fit.orientation
+    for s in "LR":
+        j = model.joint_index(f"upperleg01.{s}")
+        assert abs(fit.params.pose[j, 0] - gt.pose[j, 0]) < 0.08  # an L2 prior about standing pulls 0.17 rad

@@ -127,6 +127,8 @@ class FitConfig:
         seated_gate: the seated start is tried when the hip-to-knee image height is below this
             fraction of the 2D torso length (a standing thigh, ~0.8 torso lengths long,
             projects at least ~0.5 unless seen from steeply above).
+        pose_prior_modes: modes (``body.start_poses``) of the L2 pose prior; each stage centres
+            the prior on the mode nearest its start (``frame.nearest_pose_mode``).
         scene_box: keep the root inside the scene mesh's bounding box (a linear constraint).
     """
 
@@ -156,6 +158,7 @@ class FitConfig:
     gender: float | None = None
     start_poses: tuple[str, ...] = ("stand", "sit")
     seated_gate: float = 0.5
+    pose_prior_modes: tuple[str, ...] = ("stand", "sit")
     scene_box: bool = True
 
     def __post_init__(self):

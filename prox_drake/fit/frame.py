@@ -282,7 +282,8 @@ def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: Fi
         if config.pose_prior == "anatomical":
             costs.append(AnatomicalPosePrior(layout, config=config.pose_prior_config, weight=stage.pose_prior))
         else:
-            costs.append(T.PosePrior(layout, weight=stage.pose_prior))
+            mean = layout.pack(replace_pose(state.base, nearest_pose_mode(model, state.base.pose, config)))
+            costs.append(T.PosePrior(layout, mean=mean[layout.variables_of("pose.")], weight=stage.pose_prior))
     if layout.spec.free_global_rotation and stage.upright_prior > 0 and ctx.get("upright", True):
         costs.append(T.UprightPrior(layout, model.body_up, _world_up(data.camera), weight=stage.upright_prior))
     if stage.free_shape and stage.shape_prior > 0:
@@ -322,6 +323,33 @@ def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: Fi
                 pen.weight = config.penalty_weight
                 costs.append(pen)
     return costs, constraints, linear
+
+
+def nearest_pose_mode(model, pose: np.ndarray, config: FitConfig) -> np.ndarray:
+    """(J, 3) mean of the L2 pose prior: the mode of ``config.pose_prior_modes`` nearest to
+    ``pose`` (a max-mixture prior, as SMPLify's GMM is evaluated at its best component).
+
+    An L2 prior centred on the standing rest pose charges a seated body ~1.5 rad per leg joint,
+    so a seated start that explains the image better still loses the candidate comparison on
+    total cost; centring each fit on its nearest mode makes that comparison fair.  The mode is
+    chosen once per stage (a switch inside a solve would make the cost non-smooth).
+    """
+    best, best_d = np.zeros_like(pose), None
+    for name in config.pose_prior_modes:
+        try:
+            mode = start_pose(model, name)
+        except ValueError:  # a model without that mode
+            continue
+        d = float(np.sum((pose - mode) ** 2))
+        if best_d is None or d < best_d:
+            best, best_d = mode, d
+    return best
+
+
+def replace_pose(params: BodyParams, pose: np.ndarray) -> BodyParams:
+    out = params.copy()
+    out.pose = np.asarray(pose, float).copy()
+    return out
 
 
 def scene_box(scene, headroom: float = 2.2) -> tuple[np.ndarray, np.ndarray]:
