@@ -41,6 +41,9 @@ ROWS = {
     "upright prior off": ("rgb", {}, {"upright_prior": 0.0}),
     "no seated start": ("rgb", {"start_poses": ("stand",)}, {}),
     "no front/back trial": ("rgb", {"orientation_flip_threshold": 0.0}, {}),
+    "one pose-prior mode (stand)": ("rgb", {"pose_prior_modes": ("stand",)}, {}),
+    "no arm-swap trial": ("rgb", {"swap_trial": False}, {}),
+    "no limb depth trial": ("rgb", {"limb_trial": False}, {}),
     "defaults (prox)": ("prox", {}, {}),
 }
 

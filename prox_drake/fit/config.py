@@ -129,6 +129,10 @@ class FitConfig:
             projects at least ~0.5 unless seen from steeply above).
         pose_prior_modes: modes (``body.start_poses``) of the L2 pose prior; each stage centres
             the prior on the mode nearest its start (``frame.nearest_pose_mode``).
+        swap_trial: when the shoulders' left/right order contradicts the hips, eyes and ears,
+            also try the keypoints with the arms exchanged (``frame.arm_swap_repaired``).
+        limb_trial: after the orientation trial, try each arm's depth-mirrored alternatives
+            and keep the one the next stage's cost prefers (``fit/limb_trial.py``).
         scene_box: keep the root inside the scene mesh's bounding box (a linear constraint).
     """
 
@@ -159,6 +163,8 @@ class FitConfig:
     start_poses: tuple[str, ...] = ("stand", "sit")
     seated_gate: float = 0.5
     pose_prior_modes: tuple[str, ...] = ("stand", "sit")
+    swap_trial: bool = True
+    limb_trial: bool = True
     scene_box: bool = True
 
     def __post_init__(self):

@@ -22,7 +22,9 @@ from prox_drake.errors import NoPersonError
 from prox_drake.fit import terms as T
 from prox_drake.fit.config import FitConfig, Stage
 from prox_drake.fit.gn import solve_gauss_newton
-from prox_drake.fit.lbfgs import solve_lbfgs
+from prox_drake.fit.blocks import frame_blocks
+from prox_drake.fit.lbfgs import solve_lbfgs, total_cost
+from prox_drake.fit.limb_trial import limb_depth_trial
 from prox_drake.fit.priors import AnatomicalPosePrior, AnnyShapePrior
 from prox_drake.fit.program import SolveReport, build_program, solve
 from prox_drake.fit.state import FitState
@@ -65,6 +67,7 @@ class FrameFit:
     time: float = 0.0
     success: bool = False
     orientation: str = "front"
+    limb_trials: list = field(default_factory=list)
 
     @property
     def iterations(self) -> int:
@@ -78,6 +81,8 @@ class FrameFit:
         return {
             "success": self.success, "time": self.time, "iterations": self.iterations,
             "orientation": self.orientation, "max_violation": self.max_violation,
+            "limb_trials": [f"{t.side} {t.flip}: {t.cost:.1f} vs {t.base_cost:.1f}{' (kept)' if t.kept else ''}"
+                            for t in self.limb_trials],
             "stages": [{"stage": n, "solver": r.solver, "status": r.status, "success": r.success,
                         "iterations": r.iterations, "time": r.time, "cost_terms": r.cost_terms,
                         "max_violation": r.max_violation, "violated": r.violated} for n, r in self.stages],
@@ -160,10 +165,12 @@ def _world_up(camera: Camera) -> np.ndarray:
 def initial_params(model: BodyModel, data: FrameData, config: FitConfig) -> list[tuple[str, BodyParams, float]]:
     """Candidate starts: (label, params, camera depth of the root).
 
-    Depth by similar triangles on the torso edges (shoulder-hip, both sides, as PROX's
-    ``guess_init``), or the depth points' mean when given; the body stands upright facing
-    the camera (or away, when the 2D shoulders say so); a second, 180 deg turned candidate
-    when the shoulders are closer than the threshold (side view), as PROX does.
+    Depth by similar triangles on the least foreshortened torso edge (PROX's ``guess_init``
+    uses the shoulder-hip edges), or the depth points' median when given; the body stands
+    upright facing the camera (or away, by the majority of the 2D left/right cues,
+    ``facing_votes``); a
+    second, 180 deg turned candidate when the shoulders are closer than the threshold (side
+    view, as PROX does) or the cues disagree.
     """
     kp = np.asarray(data.keypoints, float)
     cam = data.camera
@@ -173,19 +180,16 @@ def initial_params(model: BodyModel, data: FrameData, config: FitConfig) -> list
         raise NoPersonError(data.name or None, "fewer than two torso keypoints (shoulders, hips) detected")
     base = model.rest_params()
     rest_kp = model.forward(base).keypoints
+    # Depth by similar triangles on the least foreshortened torso edge: an edge turned away
+    # from the image plane (a side view shortens the shoulder width, a torso leaning toward the
+    # camera or lying shortens shoulder-to-hip) only ever looks shorter, so it overestimates
+    # depth; the smallest estimate over the four edges is the most nearly parallel one
+    # (benchmarks/RESULTS.md: mean |error| 0.23 m vs 0.61 m for the two side edges' mean).
     edges = [("LShoulder", "LHip"), ("RShoulder", "RHip"), ("LShoulder", "RShoulder"), ("LHip", "RHip")]
-    ratios = []
-    for a, b in edges[:2]:
-        if have(a) and have(b):
-            l2 = np.linalg.norm(kp[_IDX[a], :2] - kp[_IDX[b], :2])
-            if l2 > 5:
-                ratios.append(np.linalg.norm(rest_kp[_IDX[a]] - rest_kp[_IDX[b]]) / l2)
-    if not ratios:  # torso edges missing: fall back on the shoulder or hip width
-        for a, b in edges[2:]:
-            if have(a) and have(b):
-                ratios.append(np.linalg.norm(rest_kp[_IDX[a]] - rest_kp[_IDX[b]]) /
-                              max(np.linalg.norm(kp[_IDX[a], :2] - kp[_IDX[b], :2]), 5.0))
-    depth = cam.fx * float(np.mean(ratios)) if ratios else 3.0
+    ratios = [np.linalg.norm(rest_kp[_IDX[a]] - rest_kp[_IDX[b]]) / np.linalg.norm(kp[_IDX[a], :2] - kp[_IDX[b], :2])
+              for a, b in edges
+              if have(a) and have(b) and np.linalg.norm(kp[_IDX[a], :2] - kp[_IDX[b], :2]) > 5]
+    depth = cam.fx * float(np.min(ratios)) if ratios else 3.0
     centre_2d = np.mean([kp[_IDX[n], :2] for n in torso], axis=0)
     ray = cam.pixel_rays(centre_2d[None])[0]
     axis = cam.R_WC[:, 2]
@@ -199,8 +203,8 @@ def initial_params(model: BodyModel, data: FrameData, config: FitConfig) -> list
     to_cam = cam.p_WC - centre_W
     facing = to_cam - (to_cam @ up) * up
     facing /= np.linalg.norm(facing)
-    # Facing the camera, the subject's left shoulder is on the image's right.
-    away = have("LShoulder") and have("RShoulder") and kp[_IDX["LShoulder"], 0] < kp[_IDX["RShoulder"], 0]
+    votes = facing_votes(kp)
+    away = sum(votes.values()) < 0 or (sum(votes.values()) == 0 and votes.get("Shoulder", 0) < 0)
     shoulder_px = (np.linalg.norm(kp[_IDX["LShoulder"], :2] - kp[_IDX["RShoulder"], :2])
                    if have("LShoulder") and have("RShoulder") else 0.0)
     R_body = np.stack([model.body_left, model.body_forward, model.body_up], axis=1)
@@ -222,7 +226,9 @@ def initial_params(model: BodyModel, data: FrameData, config: FitConfig) -> list
     candidates = []
     for label, sign in (("front", 1.0), ("back", -1.0)):
         candidates.append(candidate(label, facing * (sign if not away else -sign), up, True))
-    if shoulder_px >= config.orientation_flip_threshold:
+    # The 180 deg trial runs for side views (shoulders close in the image) and whenever the
+    # left/right cues disagree (a detector's left/right swap of one limb, shoulder included).
+    if shoulder_px >= config.orientation_flip_threshold and len(set(votes.values())) == 1:
         candidates = candidates[:1]
     if "sit" in config.start_poses and _looks_seated(kp, config.seated_gate):
         seated = []
@@ -232,6 +238,45 @@ def initial_params(model: BodyModel, data: FrameData, config: FitConfig) -> list
             seated.append((f"{label} seated", q, d, upright))
         candidates += seated
     return candidates
+
+
+FACING_PAIRS = ("Shoulder", "Hip", "Eye", "Ear")
+
+
+def facing_votes(kp: np.ndarray, min_px: float = 2.0) -> dict[str, int]:
+    """Facing cues of the 2D left/right pairs: +1 where the subject's left point is on the
+    image's right (facing the camera), -1 where it is on the left (facing away), for each of
+    ``FACING_PAIRS`` detected on both sides at least ``min_px`` apart."""
+    votes = {}
+    for pair in FACING_PAIRS:
+        left, right = kp[_IDX["L" + pair]], kp[_IDX["R" + pair]]
+        dx = left[0] - right[0]
+        if left[2] > 0 and right[2] > 0 and abs(dx) >= min_px:
+            votes[pair] = 1 if dx > 0 else -1
+    return votes
+
+
+ARM_CHAIN = ("Shoulder", "Elbow", "Wrist")
+
+
+def arm_swap_repaired(data: FrameData) -> FrameData | None:
+    """The frame with the left and right arms' keypoints exchanged when the shoulders' facing
+    cue contradicts at least two other cues that agree (``facing_votes``): the signature of a
+    detector's left/right swap of one arm, shoulder included.  None when the cues agree.
+
+    The fit tries both keypoint sets and keeps the cheaper (``fit_frame``): a swap that is
+    really a twisted torso loses that comparison.
+    """
+    kp = np.asarray(data.keypoints, float)
+    votes = facing_votes(kp)
+    others = [v for k, v in votes.items() if k != "Shoulder"]
+    if "Shoulder" not in votes or len(others) < 2 or len(set(others)) != 1 or votes["Shoulder"] == others[0]:
+        return None
+    out = kp.copy()
+    for part in ARM_CHAIN:
+        left, right = _IDX["L" + part], _IDX["R" + part]
+        out[[left, right]] = kp[[right, left]]
+    return replace(data, keypoints=out)
 
 
 def _looks_seated(kp, gate: float) -> bool:
@@ -423,22 +468,34 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
     if config.uses_depth and data.depth_points_W is not None:
         ctx.update(depth_context(model, config, data.depth_points_W))
 
-    starts = [("warm", init, None, True)] if init is not None else initial_params(model, data, config)
+    if init is not None:
+        starts = [("warm", init, None, True, data)]
+    else:
+        starts = [(*c, data) for c in initial_params(model, data, config)]
+        unswapped = arm_swap_repaired(data) if config.swap_trial else None
+        if unswapped is not None:
+            starts += [(f"{c[0]}, arms unswapped", *c[1:], unswapped) for c in initial_params(model, unswapped, config)]
     stages = list(config.stages)
     # Orientation trial: run the first two stages from every candidate, keep the cheapest.
     best = None
-    for label, params, depth, upright in starts:
+    for label, params, depth, upright, cand_data in starts:
         ctx["depth"], ctx["upright"] = depth, upright
         reports = []
         p = params
         for stage in stages[:2] if len(starts) > 1 else []:
-            p, rep = _run_stage(model, p, stage, data, config, ctx)
+            p, rep = _run_stage(model, p, stage, cand_data, config, ctx)
             reports.append((stage.name, rep))
         total = sum(sum(r.cost_terms.values()) for _, r in reports[-1:])
         if best is None or total < best[0]:
-            best = (total, label, p, reports, depth, upright)
-    _, label, params, reports, depth, upright = best
+            best = (total, label, p, reports, depth, upright, cand_data)
+    _, label, params, reports, depth, upright, data = best
     ctx["depth"], ctx["upright"] = depth, upright
+    trials = []
+    if config.limb_trial and init is None and len(reports) < len(stages):
+        # The arms' depth sides, chosen by the next stage's own cost (fit/limb_trial.py).
+        nxt = stages[len(reports)]
+        params, trials = limb_depth_trial(model, params, np.asarray(data.keypoints, float), data.camera,
+                                          lambda p: _stage_cost(model, p, nxt, data, config, ctx))
     for stage in stages[len(reports):]:
         if stage.scene and config.uses_scene and data.scene is not None and config.penetration != "off":
             params = scene_depth_search(model, params, data, config, ctx)
@@ -469,7 +526,7 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
         if feasible:
             params = pol_params
             solved = reports
-    fit = FrameFit(params=params, stages=reports, orientation=label)
+    fit = FrameFit(params=params, stages=reports, orientation=label, limb_trials=trials)
     fit.time = time.perf_counter() - t_start
     final = solved[-1][1]
     # A polish that stopped at its iteration limit still leaves a feasible, improved point.
@@ -479,6 +536,14 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
 
 
 POLISH_SOLVERS = {"gn+snopt": "snopt", "gn+ipopt": "ipopt"}
+
+
+def _stage_cost(model, params, stage: Stage, data: FrameData, config: FitConfig, ctx: dict) -> float:
+    """The total cost of ``stage``'s terms at ``params`` (no solve; scene rows not needed)."""
+    layout = _stage_layout(model, stage)
+    state = FitState(model, layout, params)
+    costs, _, _ = _stage_terms(model, state, layout, replace(stage, scene=False), data, config, ctx)
+    return total_cost(frame_blocks(state, costs, [], [])[0], layout.pack(params))[0]
 
 
 def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, ctx: dict, max_rounds: int = 5):
