@@ -101,3 +101,24 @@ def test_elastic_rows_match_the_slack_qp():
         assert f <= f_ref + 1e-6 * max(1.0, abs(f_ref))
         np.testing.assert_allclose(x, x_ref, atol=1e-4)
     assert answered >= 16
+
+
+def test_warm_start_gives_the_same_minimiser():
+    """A working set carried from one QP to a perturbed one (successive Gauss-Newton steps)
+    reaches the same minimiser as a cold start of the perturbed QP, hard and elastic."""
+    checked = 0
+    for seed in range(30):
+        rng = np.random.default_rng(100 + seed)
+        H, q, A, lo, hi, dlo, dhi = _problem(rng, n=int(rng.integers(5, 30)), m=int(rng.integers(10, 50)))
+        for price in (None, 3.0):
+            warm: dict = {}
+            if solve_dense_qp(H, q, A, lo, hi, dlo, dhi, elastic_price=price, warm=warm) is None:
+                continue
+            q2 = q + rng.normal(size=len(q)) * 0.3
+            cold = solve_dense_qp(H, q2, A, lo, hi, dlo, dhi, elastic_price=price)
+            hot = solve_dense_qp(H, q2, A, lo, hi, dlo, dhi, elastic_price=price, warm=warm)
+            if cold is None or hot is None:
+                continue
+            assert np.allclose(hot, cold, atol=1e-7)
+            checked += 1
+    assert checked >= 30

@@ -34,7 +34,8 @@ import numpy as np
 
 def solve_dense_qp(H: np.ndarray, q: np.ndarray, A: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                    dlo: np.ndarray, dhi: np.ndarray, max_passes: int = 40, add_per_pass: int = 2,
-                   elastic_price: float | None = None, tol: float = 1e-10) -> np.ndarray | None:
+                   elastic_price: float | None = None, tol: float = 1e-10,
+                   warm: dict | None = None) -> np.ndarray | None:
     """Exact minimiser of the QP above, or None (see the module docstring).
 
     Args:
@@ -46,6 +47,9 @@ def solve_dense_qp(H: np.ndarray, q: np.ndarray, A: np.ndarray, lo: np.ndarray, 
             its slacks eliminated), and a row whose multiplier would exceed p is held violated
             instead, contributing its constant gradient ``-/+ p a_i``.
         tol: feasibility tolerance of the rows (their units).
+        warm: optional dict carried between calls on QPs with the same rows (successive
+            Gauss-Newton steps): read as the starting working set, and overwritten with the
+            final one, so a step whose active rows barely change needs one or two passes.
     """
     n, m = len(q), len(A)
     # Bounds as identity rows after the general ones.
@@ -59,6 +63,11 @@ def solve_dense_qp(H: np.ndarray, q: np.ndarray, A: np.ndarray, lo: np.ndarray, 
     working: dict[int, int] = {int(i): 0 for i in np.flatnonzero(equal)}
     elastic: dict[int, int] = {}
     added: list[int] = []
+    warm_rows = {}
+    if warm:
+        warm_rows = {i: side for i, side in warm.get("working", {}).items() if i < m + n and not equal[i]}
+        working.update(warm_rows)
+        elastic.update({i: side for i, side in warm.get("elastic", {}).items() if i < m and i not in working})
     for _ in range(max_passes):
         idx = np.fromiter(working, dtype=int, count=len(working))
         Aw = rows[idx]
@@ -77,6 +86,12 @@ def solve_dense_qp(H: np.ndarray, q: np.ndarray, A: np.ndarray, lo: np.ndarray, 
         except np.linalg.LinAlgError:
             ok = False
         if not ok:  # dependent rows: keep only the most violated of the last additions
+            if warm_rows:  # a warm start that does not factor: start cold instead
+                for i in warm_rows:
+                    working.pop(i, None)
+                elastic.clear()
+                warm_rows, added = {}, []
+                continue
             if len(added) <= 1:
                 return None
             for i in added[1:]:
@@ -116,6 +131,9 @@ def solve_dense_qp(H: np.ndarray, q: np.ndarray, A: np.ndarray, lo: np.ndarray, 
         wrong = np.where(sides != 0, -pull, -np.inf)
         drop = len(wrong) and wrong.max() > 1e-12 * scale
         if not len(bad) and not drop:
+            if warm is not None:
+                warm["working"] = {i: side for i, side in working.items() if not equal[i]}
+                warm["elastic"] = dict(elastic)
             return dx  # feasible, and every multiplier has the right sign: the KKT point
         if drop:  # release the row that pulls the wrong way first (keeps W small)
             del working[int(idx[int(np.argmax(wrong))])]

@@ -18,7 +18,8 @@ is accepted when the l1 merit ``f + mu * violation`` decreases; lambda then shri
 it grows and the QP is re-solved.  Convergence ("converged"): after an accepted step, the worst
 constraint violation is at most ``feasibility`` (1e-4) and either the cost decrease is at most
 ``ftol`` (1e-4) times the cost or the step is at most ``xtol`` (1e-6) times ``1 + |x|``.  Other
-ends: "no descent" (eight damping increases found no merit decrease) and "max iterations"
+ends: "no descent" (eight damping increases found no merit decrease), "stalled" (steps are
+accepted but the merit fell by less than 0.1 % over the last five) and "max iterations"
 (``max_iterations``, per stage ``Stage.gn_iterations``); the report carries the status, the
 iteration count, the time, the cost per term and the violated bindings.
 
@@ -42,6 +43,7 @@ from prox_drake.fit.dense_qp import solve_dense_qp
 from prox_drake.fit.hessian import row_blocks
 from prox_drake.fit.program import SolveReport
 
+STALL_WINDOW, STALL_TOLERANCE = 5, 1e-3  # "stalled": the merit fell < 0.1 % over 5 accepted steps
 DENSE_LIMIT = 400  # up to this many variables the step QP gets one dense Hessian
 
 
@@ -90,14 +92,16 @@ def solve_blocks(cost_blocks, con_blocks, lb, ub, x0, damping_groups=None, max_i
     cons, viol, worst, _ = _eval_constraints(con_blocks, x)
     lam = 1e-3
     solver = ClarabelSolver()
+    warm: dict = {}  # the dense QP's working set, carried from step to step (same rows)
     status, iterations, x_new = "max iterations", 0, x
+    merits = [f + merit_weight * viol]
     for iterations in range(1, max_iterations + 1):
         diag = np.zeros(n)
         for b, r, J in costs:
             np.add.at(diag, b.vars, np.sum(J * J, axis=0))
         accepted = False
         for _ in range(8):  # damping retries
-            dx = _qp_step(solver, costs, cons, diag, groups, lam, lb - x, ub - x, n, elastic_weight)
+            dx = _qp_step(solver, costs, cons, diag, groups, lam, lb - x, ub - x, n, elastic_weight, warm)
             if dx is None:
                 lam *= 10.0
                 continue
@@ -123,6 +127,12 @@ def solve_blocks(cost_blocks, con_blocks, lb, ub, x0, damping_groups=None, max_i
         if worst <= feasibility and (0.0 <= df <= ftol * max(f, 1e-12) or step <= xtol * (1.0 + np.linalg.norm(x))):
             status = "converged"
             break
+        merits.append(f + merit_weight * viol)
+        if len(merits) > STALL_WINDOW and merits[-STALL_WINDOW - 1] - merits[-1] <= STALL_TOLERANCE * merits[-1]:
+            # Steps still accepted but the merit no longer moves (typically rows the
+            # linearisation cannot satisfy together): more iterations only cost time.
+            status = "stalled"
+            break
     _, _, worst, names = _eval_constraints(con_blocks, x, with_jacobian=False)
     violated = sorted(name for name, v in names.items() if v > feasibility)
     return SolveReport(x=x, success=status == "converged" and worst <= feasibility, status=status, solver="gn",
@@ -130,7 +140,7 @@ def solve_blocks(cost_blocks, con_blocks, lb, ub, x0, damping_groups=None, max_i
                        max_violation=worst, violated=violated)
 
 
-def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight):
+def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight, warm=None):
     """Solve the step QP as a Drake MathematicalProgram; None if the QP failed.
 
     Single frames (n <= DENSE_LIMIT) first try the dense active-set solver (``dense_qp.py``)
@@ -151,7 +161,7 @@ def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight
                 np.add.at(q, b.vars, 2.0 * J.T @ r)
         for g in groups:
             H[g, g] += 2.0 * lam * np.maximum(diag[g], floor)
-        free = _dense_step(H, q, cons, dlo, dhi, n, elastic_weight)
+        free = _dense_step(H, q, cons, dlo, dhi, n, elastic_weight, warm)
         if free is not None:
             return free
     prog = MathematicalProgram()
@@ -192,7 +202,7 @@ def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight
     return result.GetSolution(dx)
 
 
-def _dense_step(H, q, cons, dlo, dhi, n, elastic_weight):
+def _dense_step(H, q, cons, dlo, dhi, n, elastic_weight, warm=None):
     """The single-frame elastic step QP by the dense active-set solver (``dense_qp.py``, the
     slacks eliminated: rows priced at ``elastic_weight``); None when it gives up (then
     Clarabel solves the QP with its slack variables)."""
@@ -205,7 +215,7 @@ def _dense_step(H, q, cons, dlo, dhi, n, elastic_weight):
         A[k:k + len(g), b.vars] = G
         clo[k:k + len(g)], chi[k:k + len(g)] = lo - g, hi - g
         k += len(g)
-    return solve_dense_qp(H, q, A, clo, chi, dlo, dhi, elastic_price=elastic_weight)
+    return solve_dense_qp(H, q, A, clo, chi, dlo, dhi, elastic_price=elastic_weight, warm=warm)
 
 
 def solve_gauss_newton(state, costs, constraints, lb, ub, linear, x0, max_iterations: int = 30,

@@ -19,7 +19,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from prox_drake.body import BODY25_NAMES, FitLayout, LayoutSpec
 
@@ -71,9 +70,10 @@ def arm_targets(kp: np.ndarray, side: str, flip: str, p_WC: np.ndarray) -> np.nd
     return np.stack([on_ray(e2, e, p_WC), on_ray(w2, w, p_WC)])
 
 
-def arm_ik(model, params, side: str, targets: np.ndarray, iterations: int = 100, regularisation: float = 1e-4):
+def arm_ik(model, params, side: str, targets: np.ndarray, iterations: int = 12, regularisation: float = 1e-4,
+           tolerance: float = 0.005):
     """Params with the arm's joints moved so its elbow and wrist keypoints reach ``targets``
-    (bounded least squares in the joints' limits); returns (params, residual norm m)."""
+    (within the joints' limits); returns (params, residual norm m, elbow and wrist stacked)."""
     from prox_drake.fit.state import FitState
 
     joints = ARM_JOINTS[model.name][side]
@@ -84,20 +84,32 @@ def arm_ik(model, params, side: str, targets: np.ndarray, iterations: int = 100,
     lb, ub = layout.bounds()
     x0 = np.clip(layout.pack(params), lb, ub)
 
-    # A weak pull to the start (m per rad) picks, among the many twists that place the elbow
-    # and wrist, the one that turns the arm least.
-    reg = np.sqrt(regularisation)
+    # Damped Gauss-Newton projected on the joint limits: six variables, one body evaluation
+    # per iteration.  A weak pull to the start (m per rad) picks, among the twists that place
+    # the elbow and wrist, the one that turns the arm least.
+    def evaluate(x):
+        kp, J = state.at(x).keypoints()
+        return (kp[rows] - targets).ravel(), J[rows].reshape(-1, layout.size)
 
-    def fun(x):
-        kp, _ = state.at(x).keypoints()
-        return np.concatenate([(kp[rows] - targets).ravel(), reg * (x - x0)])
-
-    def jac(x):
-        _, J = state.at(x).keypoints()
-        return np.vstack([J[rows].reshape(-1, layout.size), reg * np.eye(layout.size)])
-
-    res = least_squares(fun, x0, jac=jac, bounds=(lb, ub), method="trf", max_nfev=iterations)
-    return layout.unpack(res.x, params), float(np.linalg.norm(res.fun[:6]))
+    x = x0
+    r, J = evaluate(x)
+    damping = 1e-3
+    for _ in range(iterations):
+        if np.linalg.norm(r) < tolerance:
+            break
+        g = J.T @ r + regularisation * (x - x0)
+        H = J.T @ J + (regularisation + damping) * np.eye(layout.size)
+        x_new = np.clip(x - np.linalg.solve(H, g), lb, ub)
+        r_new, J_new = evaluate(x_new)
+        before = r @ r + regularisation * np.sum((x - x0) ** 2)
+        after = r_new @ r_new + regularisation * np.sum((x_new - x0) ** 2)
+        if after < before:
+            x, r, J, damping = x_new, r_new, J_new, damping * 0.3
+            if after > 0.95 * before:  # stalled: the target is out of reach (a limit)
+                break
+        else:
+            damping *= 10.0
+    return layout.unpack(x, params), float(np.linalg.norm(r))
 
 
 def limb_depth_trial(model, params, observed: np.ndarray, camera, score, max_ik_residual: float = 0.05):

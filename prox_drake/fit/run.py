@@ -81,7 +81,8 @@ def to_result(model: BodyModel, fit: FrameFit) -> FrameResult:
         # Per stage: solver, status, iterations, time, cost per term, largest violation, violated
         # bindings by name (JSON, since result metadata holds scalars and strings only).
         metadata={"success": bool(fit.success), "max_violation": float(fit.max_violation),
-                  "orientation": fit.orientation, "solver": fit.stages[-1][1].solver if fit.stages else "",
+                  "orientation": fit.orientation, "limb_trials": "; ".join(summary["limb_trials"]),
+                  "solver": fit.stages[-1][1].solver if fit.stages else "",
                   "stages_json": json.dumps(summary["stages"], default=float)},
     )  # fmt: skip
 
