@@ -43,8 +43,10 @@ ROWS = {
     "no front/back trial": ("rgb", {"orientation_flip_threshold": 0.0}, {}),
     "one pose-prior mode (stand)": ("rgb", {"pose_prior_modes": ("stand",)}, {}),
     "no arm-swap trial": ("rgb", {"swap_trial": False}, {}),
-    "no limb depth trial": ("rgb", {"limb_trial": False}, {}),
+    "limb depth trial on": ("rgb", {"limb_trial": True}, {}),
+    "start depth from the least foreshortened edge": ("rgb", {"init_depth": "least_foreshortened"}, {}),
     "defaults (prox)": ("prox", {}, {}),
+    "3 depth candidates (prox)": ("prox", {"depth_candidates": 3}, {}),
 }
 
 

@@ -132,7 +132,16 @@ class FitConfig:
         swap_trial: when the shoulders' left/right order contradicts the hips, eyes and ears,
             also try the keypoints with the arms exchanged (``frame.arm_swap_repaired``).
         limb_trial: after the orientation trial, try each arm's depth-mirrored alternatives
-            and keep the one the next stage's cost prefers (``fit/limb_trial.py``).
+            and keep the one the next stage's cost prefers (``fit/limb_trial.py``).  Off by
+            default: measured worse on the priors benchmark (benchmarks/RESULTS.md).
+        depth_candidates: scene modes: how many depths along the camera ray
+            (``frame.scene_depth_search``, best rigid scores at least 5 % apart) get a short
+            solve of the scene stage (``depth_trial_iterations`` Gauss-Newton iterations); the
+            cheapest goes on.  1: the best rigid score alone.
+        init_depth: the start's camera depth from the 2D torso: "sides" (default, PROX's
+            mean of the two shoulder-hip edges) or "least_foreshortened" (the smallest
+            similar-triangles estimate over the four torso edges: a better start depth, mean
+            error 0.23 vs 0.61 m, yet worse final fits on the priors benchmark).
         scene_box: keep the root inside the scene mesh's bounding box (a linear constraint).
     """
 
@@ -164,7 +173,10 @@ class FitConfig:
     seated_gate: float = 0.5
     pose_prior_modes: tuple[str, ...] = ("stand", "sit")
     swap_trial: bool = True
-    limb_trial: bool = True
+    limb_trial: bool = False
+    depth_candidates: int = 1
+    init_depth: str = "sides"
+    depth_trial_iterations: int = 8
     scene_box: bool = True
 
     def __post_init__(self):
@@ -175,6 +187,8 @@ class FitConfig:
                 raise ValueError(f"{name} must be 'constraint', 'penalty' or 'off'")
         if self.pose_prior not in ("anatomical", "l2"):
             raise ValueError(f"pose_prior must be 'anatomical' or 'l2', got {self.pose_prior!r}")
+        if self.init_depth not in ("least_foreshortened", "sides"):
+            raise ValueError(f"init_depth must be 'least_foreshortened' or 'sides', got {self.init_depth!r}")
         if self.shape_prior not in ("population", "gaussian"):
             raise ValueError(f"shape_prior must be 'population' or 'gaussian', got {self.shape_prior!r}")
 

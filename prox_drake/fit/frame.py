@@ -165,8 +165,8 @@ def _world_up(camera: Camera) -> np.ndarray:
 def initial_params(model: BodyModel, data: FrameData, config: FitConfig) -> list[tuple[str, BodyParams, float]]:
     """Candidate starts: (label, params, camera depth of the root).
 
-    Depth by similar triangles on the least foreshortened torso edge (PROX's ``guess_init``
-    uses the shoulder-hip edges), or the depth points' median when given; the body stands
+    Depth by similar triangles on the torso edges (``config.init_depth``), or the depth
+    points' median when given; the body stands
     upright facing the camera (or away, by the majority of the 2D left/right cues,
     ``facing_votes``); a
     second, 180 deg turned candidate when the shoulders are closer than the threshold (side
@@ -180,16 +180,20 @@ def initial_params(model: BodyModel, data: FrameData, config: FitConfig) -> list
         raise NoPersonError(data.name or None, "fewer than two torso keypoints (shoulders, hips) detected")
     base = model.rest_params()
     rest_kp = model.forward(base).keypoints
-    # Depth by similar triangles on the least foreshortened torso edge: an edge turned away
-    # from the image plane (a side view shortens the shoulder width, a torso leaning toward the
-    # camera or lying shortens shoulder-to-hip) only ever looks shorter, so it overestimates
-    # depth; the smallest estimate over the four edges is the most nearly parallel one
-    # (benchmarks/RESULTS.md: mean |error| 0.23 m vs 0.61 m for the two side edges' mean).
+    # Depth by similar triangles on the torso edges.  An edge turned away from the image plane
+    # (a side view shortens the shoulder width, a torso leaning toward the camera or lying
+    # shortens shoulder-to-hip) only ever looks shorter, so it overestimates depth; the
+    # smallest estimate over the four edges is the most nearly parallel one ("least
+    # foreshortened": start depth error 0.23 m vs 0.61 m for PROX's mean of the two sides on the
+    # priors benchmark), yet the side edges gave the better final fits there, so they stay the
+    # default (config.init_depth; benchmarks/RESULTS.md).
     edges = [("LShoulder", "LHip"), ("RShoulder", "RHip"), ("LShoulder", "RShoulder"), ("LHip", "RHip")]
-    ratios = [np.linalg.norm(rest_kp[_IDX[a]] - rest_kp[_IDX[b]]) / np.linalg.norm(kp[_IDX[a], :2] - kp[_IDX[b], :2])
-              for a, b in edges
-              if have(a) and have(b) and np.linalg.norm(kp[_IDX[a], :2] - kp[_IDX[b], :2]) > 5]
-    depth = cam.fx * float(np.min(ratios)) if ratios else 3.0
+    ratio = {(a, b): np.linalg.norm(rest_kp[_IDX[a]] - rest_kp[_IDX[b]]) / np.linalg.norm(kp[_IDX[a], :2] - kp[_IDX[b], :2])
+             for a, b in edges if have(a) and have(b) and np.linalg.norm(kp[_IDX[a], :2] - kp[_IDX[b], :2]) > 5}
+    # "sides": PROX's rule, the mean over the two shoulder-hip edges (the widths if neither).
+    sides = [ratio[e] for e in edges[:2] if e in ratio] or list(ratio.values())
+    chosen = np.mean(sides) if config.init_depth == "sides" and sides else min(ratio.values(), default=None)
+    depth = cam.fx * float(chosen) if chosen is not None else 3.0
     centre_2d = np.mean([kp[_IDX[n], :2] for n in torso], axis=0)
     ray = cam.pixel_rays(centre_2d[None])[0]
     axis = cam.R_WC[:, 2]
@@ -411,14 +415,15 @@ def _max_penetration(model, params, sdf, ids) -> float:
 
 
 def scene_depth_search(model, params, data: FrameData, config: FitConfig, ctx: dict,
-                       scales=np.linspace(0.75, 1.3, 23)) -> BodyParams:
-    """Slide the body along the camera ray through its root to the depth the scene supports.
+                       scales=np.linspace(0.75, 1.3, 23), k: int = 1, min_gap: float = 0.05) -> list[BodyParams]:
+    """Slide the body along the camera ray through its root to the depths the scene supports.
 
     A single view fixes the body's image, not its depth; the scene tells which depths are
     possible.  For each candidate depth (a scale of the camera-to-root distance, so the image
     barely changes) we score ``100 * penetration + contact distance`` (summed penetration of the
     non-penetration candidates, mean clipped distance of the contact vertices to the scene)
-    and keep the best, preferring the current depth on ties.
+    and return the ``k`` best scales at least ``min_gap`` apart, best first, preferring the
+    current depth on ties.
     """
     sdf = data.scene.sdf
     cam = data.camera.p_WC
@@ -426,16 +431,23 @@ def scene_depth_search(model, params, data: FrameData, config: FitConfig, ctx: d
     pen_ids, contact_ids = ctx["pen_candidates"], ctx["contact_points"].ids
     v_pen = model.forward(params, vertex_ids=pen_ids).vertices
     v_con = model.forward(params, vertex_ids=contact_ids).vertices
-    best, best_score = 1.0, None
+    scored = []
     for s in np.concatenate([[1.0], scales]):
         shift = (s - 1.0) * (root - cam)
         pen = np.maximum(-sdf.query(v_pen + shift) - config.penetration_tolerance, 0.0).sum()
         contact = np.minimum(np.abs(sdf.query(v_con + shift)), 0.3).mean() if config.contact else 0.0
-        score = 100.0 * pen + contact + 0.02 * abs(s - 1.0)  # small preference for the image's depth
-        if best_score is None or score < best_score - 1e-9:
-            best, best_score = s, score
-    out = params.copy()
-    out.translation = params.translation + (best - 1.0) * (root - cam)
+        scored.append((100.0 * pen + contact + 0.02 * abs(s - 1.0), len(scored), s))  # small preference for the image's depth
+    chosen = []
+    for _, _, s in sorted(scored):
+        if all(abs(s - c) >= min_gap for c in chosen):
+            chosen.append(s)
+        if len(chosen) == k:
+            break
+    out = []
+    for s in chosen:
+        p = params.copy()
+        p.translation = params.translation + (s - 1.0) * (root - cam)
+        out.append(p)
     return out
 
 
@@ -498,12 +510,26 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
                                           lambda p: _stage_cost(model, p, nxt, data, config, ctx))
     for stage in stages[len(reports):]:
         if stage.scene and config.uses_scene and data.scene is not None and config.penetration != "off":
-            params = scene_depth_search(model, params, data, config, ctx)
-            if _max_penetration(model, params, data.scene.sdf, ctx["pen_candidates"]) > config.penetration_tolerance:
-                restore = Stage("scene entry", free_body=False, free_shape=False, scene=True, pose_prior=0.0,
-                                contact_weight=0.0, max_iterations=100, gn_iterations=30)
-                params, rep = _run_stage(model, params, restore, data, config, ctx)
-                reports.append((restore.name, rep))
+            candidates = scene_depth_search(model, params, data, config, ctx, k=config.depth_candidates)
+            if len(candidates) > 1:
+                # Depth trial: a short solve of this stage from each candidate depth; the
+                # cheapest (cost + price of any remaining violation) goes on.
+                short = replace(stage, name=f"{stage.name} depth trial", gn_iterations=config.depth_trial_iterations,
+                                max_iterations=config.depth_trial_iterations)
+                tried = []
+                for i, cand in enumerate(candidates):
+                    p, rep = _run_stage(model, cand, short, data, config, ctx, max_rounds=1)
+                    tried.append((sum(rep.cost_terms.values()) + 1e5 * rep.max_violation, i, p, rep))
+                _, i, params, rep = min(tried, key=lambda t: t[:2])
+                rep.status = f"{rep.status}; depth candidate {i + 1} of {len(candidates)} kept"
+                reports.append((short.name, rep))
+            else:
+                params = candidates[0]
+                if _max_penetration(model, params, data.scene.sdf, ctx["pen_candidates"]) > config.penetration_tolerance:
+                    restore = Stage("scene entry", free_body=False, free_shape=False, scene=True, pose_prior=0.0,
+                                    contact_weight=0.0, max_iterations=100, gn_iterations=30)
+                    params, rep = _run_stage(model, params, restore, data, config, ctx)
+                    reports.append((restore.name, rep))
         params, rep = _run_stage(model, params, stage, data, config, ctx)
         reports.append((stage.name, rep))
     solved = list(reports)

@@ -112,7 +112,8 @@ def arm_ik(model, params, side: str, targets: np.ndarray, iterations: int = 12, 
     return layout.unpack(x, params), float(np.linalg.norm(r))
 
 
-def limb_depth_trial(model, params, observed: np.ndarray, camera, score, max_ik_residual: float = 0.05):
+def limb_depth_trial(model, params, observed: np.ndarray, camera, score, max_ik_residual: float = 0.05,
+                     min_gain: float = 0.02):
     """Try the depth-mirrored alternatives of each arm; keep any that ``score`` prefers.
 
     Args:
@@ -123,6 +124,8 @@ def limb_depth_trial(model, params, observed: np.ndarray, camera, score, max_ik_
         score: params -> float, the cost that decides (the next stage's terms).
         max_ik_residual: alternatives the arm cannot reach within this (m, summed over
             elbow and wrist; e.g. past a joint limit) are skipped.
+        min_gain: an alternative is kept only when it lowers the cost by this fraction of the
+            current cost (a near tie says the view cannot tell; keep the local solution).
 
     Returns:
         (params, trials): the chosen params and the list of LimbTrial records.
@@ -142,7 +145,7 @@ def limb_depth_trial(model, params, observed: np.ndarray, camera, score, max_ik_
                 continue
             cost = score(cand)
             trials.append(LimbTrial(side, flip, cost, base_cost, False))
-            if cost < best_cost:
+            if cost < best_cost - min_gain * base_cost:
                 best, best_cost, chosen = cand, cost, len(trials) - 1
         if chosen is not None:
             trials[chosen].kept = True
