@@ -166,11 +166,10 @@ def initial_params(model: BodyModel, data: FrameData, config: FitConfig) -> list
     """Candidate starts: (label, params, camera depth of the root).
 
     Depth by similar triangles on the torso edges (``config.init_depth``), or the depth
-    points' median when given; the body stands
-    upright facing the camera (or away, by the majority of the 2D left/right cues,
-    ``facing_votes``); a
-    second, 180 deg turned candidate when the shoulders are closer than the threshold (side
-    view, as PROX does) or the cues disagree.
+    points' median when given; the body stands upright facing the camera (or away, by the
+    majority of the 2D left/right cues, ``facing_votes``); a second, 180 deg turned candidate
+    when the shoulders are closer than the threshold (side view, as PROX does) or the cues
+    disagree.
     """
     kp = np.asarray(data.keypoints, float)
     cam = data.camera
@@ -188,8 +187,8 @@ def initial_params(model: BodyModel, data: FrameData, config: FitConfig) -> list
     # priors benchmark), yet the side edges gave the better final fits there, so they stay the
     # default (config.init_depth; benchmarks/RESULTS.md).
     edges = [("LShoulder", "LHip"), ("RShoulder", "RHip"), ("LShoulder", "RShoulder"), ("LHip", "RHip")]
-    ratio = {(a, b): np.linalg.norm(rest_kp[_IDX[a]] - rest_kp[_IDX[b]]) / np.linalg.norm(kp[_IDX[a], :2] - kp[_IDX[b], :2])
-             for a, b in edges if have(a) and have(b) and np.linalg.norm(kp[_IDX[a], :2] - kp[_IDX[b], :2]) > 5}
+    image_len = {(a, b): np.linalg.norm(kp[_IDX[a], :2] - kp[_IDX[b], :2]) for a, b in edges if have(a) and have(b)}
+    ratio = {e: np.linalg.norm(rest_kp[_IDX[e[0]]] - rest_kp[_IDX[e[1]]]) / n for e, n in image_len.items() if n > 5}
     # "sides": PROX's rule, the mean over the two shoulder-hip edges (the widths if neither).
     sides = [ratio[e] for e in edges[:2] if e in ratio] or list(ratio.values())
     chosen = np.mean(sides) if config.init_depth == "sides" and sides else min(ratio.values(), default=None)
