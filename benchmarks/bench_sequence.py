@@ -10,8 +10,13 @@ Tables (printed as markdown, with the machine):
    window solve per output frame, *plus* the per-frame fits it starts from in "total").
 2. Scaling: the windowed sequence fit of the first T = 30, 60, 120, 240 frames of a long
    sit-down recording (each T in a fresh subprocess): wall time, time per frame, windows,
-   and the subprocess's peak resident memory (ru_maxrss).  Windows are independent programs,
-   so time should grow linearly and memory stay flat once T exceeds one window.
+   the subprocess's peak resident memory (ru_maxrss) and its resident memory after every
+   window (``/proc/self/status``; the peak mark is reset per window).  The recording's
+   content changes along it (30 frames standing, a slow descent, seated), so a second table
+   gives every window's seconds per solved frame in each T: the same window costs the same
+   whatever T is when the cost is linear in T, and content shows as differences between
+   windows.  Windows are independent programs, so memory should stay flat once T exceeds
+   one window.
 3. Missing detections: the same recordings with ``--missing`` (10 %) of the frames' keypoint
    files emptied (nobody detected); per-frame fitting cannot produce those frames, the
    sequence fit bridges them.  PJE over all frames and over the bridged frames alone.
@@ -56,15 +61,18 @@ def dataset(seed: int, frames: int, sequences: str = ",".join(ACTIONS), scenes: 
     return root
 
 
-def _config(window: int, overlap: int):
+def _config(window: int, overlap: int, candidates: str | None = None):
     from prox_drake.fit.config import FitConfig, SolverConfig
     from prox_drake.fit.sequence import SequenceConfig
 
     frame = FitConfig(mode="prox", solver=SolverConfig(name="gn"))
-    return frame, SequenceConfig(frame=frame, window=window, overlap=overlap)
+    seq = SequenceConfig(frame=frame, window=window, overlap=overlap)
+    if candidates is not None:  # "none": the per-frame seed only
+        seq = seq.with_(mode_candidates=tuple(c for c in candidates.split(",") if c and c != "none"))
+    return frame, seq
 
 
-def run_job(job: dict) -> dict:
+def run_job(job: dict, on_window=None) -> dict:
     """One recording: per-frame fits or a sequence fit (resumes cached results)."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from prox_drake.body import load_body_model
@@ -74,13 +82,13 @@ def run_job(job: dict) -> dict:
 
     ds = ProxDataset(job["root"])
     model = load_body_model("anny")
-    frame, seq = _config(job["window"], job["overlap"])
+    frame, seq = _config(job["window"], job["overlap"], job.get("candidates"))
     t0 = time.perf_counter()
     if job["kind"] == "per_frame":
         s = fit_recording(ds, job["rec"], model, frame, job["out"], frames=job.get("frames"), progress=False)
     else:
         s = fit_recording_sequence(ds, job["rec"], model, seq, job["out"], frames=job.get("frames"), progress=False,
-                                   init_results=job.get("init"))
+                                   init_results=job.get("init"), on_window=on_window)
     return {**job, "wall": time.perf_counter() - t0, "line": s.line()}
 
 
@@ -237,10 +245,39 @@ import json, resource, sys, time
 sys.path.insert(0, {bench!r})
 import bench_sequence as B
 t0 = time.perf_counter()
-out = B.run_job({job!r})
+windows = []
+B.reset_peak_rss()
+def on_window(s, e, ks, ke, report, seconds):
+    windows.append({{"start": s, "end": e, "kept": ke - ks, "seconds": seconds, "rounds": getattr(report, "rounds", 1),
+                     "iterations": report.iterations, **B.rss_mb()}})
+    B.reset_peak_rss()
+out = B.run_job({job!r}, on_window=on_window)
 print(json.dumps({{"wall": time.perf_counter() - t0, "maxrss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
-                  "line": out["line"]}}))
+                  "line": out["line"], "windows": windows}}))
 """
+
+
+def rss_mb() -> dict:
+    """Current resident memory and its peak since the last ``reset_peak_rss`` (MB, Linux)."""
+    out = {}
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith(("VmRSS", "VmHWM")):
+                    key, value = line.split(":")
+                    out[{"VmRSS": "rss_mb", "VmHWM": "peak_mb"}[key]] = int(value.split()[0]) / 1024
+    except OSError:
+        pass
+    return out
+
+
+def reset_peak_rss() -> None:
+    """Reset the kernel's peak-RSS mark of this process (``/proc/self/clear_refs`` 5)."""
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+    except OSError:
+        pass
 
 
 def _scaling_one(args_tuple):
@@ -253,7 +290,21 @@ def _scaling_one(args_tuple):
     return job, json.loads(run.stdout.strip().splitlines()[-1])
 
 
+def _chunks(n: int, k: int) -> list[str]:
+    """``k`` contiguous frame selections covering 0:n."""
+    edges = np.linspace(0, n, max(k, 1) + 1).round().astype(int)
+    return [f"{a}:{b}" for a, b in zip(edges[:-1], edges[1:]) if b > a]
+
+
 def scaling(args, pool) -> None:
+    """Sequence fits of the first T frames, each T in a fresh process, with time and memory per window.
+
+    The recording's content changes along it (standing, then a slow descent, then seated), so
+    s/frame over the first T frames mixes length with content; the per-window table shows
+    what each window costs in every T (the same window takes the same time whatever T is, if
+    the cost is linear in T), and memory after every window shows whether anything
+    accumulates across windows.
+    """
     sizes = [int(s) for s in args.scaling.split(",")]
     root = dataset(args.seed, max(sizes), "sit_down", "office")
     from prox_drake.fit.sequence import window_plan
@@ -262,30 +313,57 @@ def scaling(args, pool) -> None:
     rec = ProxDataset(root).recordings()[0]
     res = cache_dir("bench", f"seqres-s{args.seed}-f{max(sizes)}")
     pf = res / "per_frame"
-    base = {"root": str(root), "window": args.window, "overlap": args.overlap, "rec": rec}
-    run_job({**base, "kind": "per_frame", "out": str(pf), "frames": f"0:{max(sizes)}"})
+    base = {"root": str(root), "window": args.window, "overlap": args.overlap, "rec": rec,
+            "candidates": args.scaling_candidates}
+    t0 = time.perf_counter()
+    list(pool.map(run_job, [{**base, "kind": "per_frame", "out": str(pf), "frames": c}
+                            for c in _chunks(max(sizes), args.workers)]))
+    t_pf = time.perf_counter() - t0
     jobs = []
-    for T_ in sizes:
-        out = res / f"scaling-T{T_}-w{args.window}-o{args.overlap}"
+    for T_ in sorted(sizes, reverse=True):  # longest first: the pool then balances
+        tag = "" if args.scaling_candidates is None else f"-c{args.scaling_candidates.replace(',', '_')}"
+        out = res / f"scaling-T{T_}-w{args.window}-o{args.overlap}{tag}"
         if out.exists():
             shutil.rmtree(out)  # timed from scratch
         jobs.append(({**base, "kind": "sequence", "out": str(out), "frames": f"0:{T_}", "init": str(pf)},
                      str(Path(__file__).resolve().parent)))
     t0 = time.perf_counter()
-    results = list(pool.map(_scaling_one, jobs))
+    by_T = {int(job["frames"].split(":")[1]): r for job, r in pool.map(_scaling_one, jobs)}
     rows = []
     first = None
-    for (job, r), T_ in zip(results, sizes):
+    for T_ in sizes:
+        r = by_T[T_]
         per = r["wall"] / T_
         first = first or per
+        w = r["windows"]
+        solved = sum(x["end"] - x["start"] for x in w)
+        win_s = sum(x["seconds"] for x in w)
+        rss = [x.get("rss_mb", float("nan")) for x in w]
         rows.append([T_, len(window_plan(T_, args.window, args.overlap)), f"{r['wall']:.0f}", f"{per:.2f}",
-                     f"{per / first:.2f}", f"{r['maxrss_kb'] / 1024:.0f}"])
+                     f"{per / first:.2f}", f"{win_s / solved:.2f}", f"{r['maxrss_kb'] / 1024:.0f}",
+                     f"{rss[0]:.0f}", f"{rss[-1]:.0f}", f"{max(rss) - rss[0]:+.0f}"])
     print(f"\nScaling: windowed sequence fit (windows {args.window}/{args.overlap}, from per-frame fits) of the first "
-          f"T frames of a {max(sizes)}-frame sit-down (seed {args.seed}), one fresh process per T "
-          f"({args.workers} at a time); machine: {machine()}; wall {time.perf_counter() - t0:.0f} s")
-    print(table(["T", "windows", "wall s", "s/frame", "s/frame vs T=" + str(sizes[0]), "peak RSS MB"], rows))
+          f"T frames of a {max(sizes)}-frame sit-down (seed {args.seed}; window candidates: "
+          f"{args.scaling_candidates or 'default'}), one fresh process per T "
+          f"({args.workers} at a time; per-frame init fits {t_pf:.0f} s before); machine: {machine()}; "
+          f"wall {time.perf_counter() - t0:.0f} s")
+    print(table(["T", "windows", "wall s", "s/frame", "s/frame vs T=" + str(sizes[0]), "s per solved window frame",
+                 "peak RSS MB", "RSS after window 1 MB", "RSS after last MB", "RSS growth after window 1 MB"], rows))
+    # Per window: seconds per solved frame in each T, and the process's peak RSS in that window.
+    keys = sorted({(x["start"], x["end"]) for r in by_T.values() for x in r["windows"]})
+    wrows = []
+    for s_, e_ in keys:
+        row = [f"{s_}:{e_}"]
+        for T_ in sizes:
+            x = next((x for x in by_T[T_]["windows"] if (x["start"], x["end"]) == (s_, e_)), None)
+            row.append("" if x is None else f"{x['seconds'] / (e_ - s_):.2f} ({x['rounds']}r, {x.get('peak_mb', 0):.0f})")
+        wrows.append(row)
+    print("\nPer window: seconds per solved frame (active-set rounds, peak RSS MB within the window), by T")
+    print(table(["window"] + [f"T={T_}" for T_ in sizes], wrows))
     if args.json:
-        _dump(args.json, "scaling", [dict(zip(["T", "windows", "wall", "s_frame", "ratio", "rss_mb"], r)) for r in rows])
+        _dump(args.json, "scaling", {"rows": [dict(zip(["T", "windows", "wall", "s_frame", "ratio", "s_window_frame",
+                                                        "rss_mb", "rss_first", "rss_last", "rss_growth"], r))
+                                              for r in rows], "windows": {str(k): v["windows"] for k, v in by_T.items()}})
 
 
 def _dump(path: Path, key: str, value) -> None:
@@ -302,6 +380,9 @@ def main(argv=None) -> int:
     p.add_argument("--overlap", type=int, default=10)
     p.add_argument("--scaling", default="30,60,120,240", help="sequence lengths T of the scaling table")
     p.add_argument("--missing", type=float, default=0.1, help="share of frames without a detection")
+    p.add_argument("--scaling-candidates", default=None,
+                   help="window mode candidates for the scaling part (comma-separated, 'none': the per-frame seed "
+                        "only; default: SequenceConfig's)")
     p.add_argument("--skip", default="", help="comma-separated parts to skip: comparison, scaling, missing")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--json", type=Path, default=None)

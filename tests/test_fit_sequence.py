@@ -232,6 +232,55 @@ def test_window_fit_recovers_the_walk_and_bridges_a_missing_frame(model, walk):
     assert np.allclose(shapes, shapes[0])  # one shape
 
 
+def test_window_cost_centres_each_prior_on_the_nearest_mode(model, walk):
+    from prox_drake.body.start_poses import start_pose
+
+    cfg = S.SequenceConfig(frame=walk["cfg"])
+    data, stand = walk["data"][:3], walk["init"][:3]
+    sit = [p.copy() for p in stand]
+    for p in sit:
+        p.pose = start_pose(model, "sit") + 0.01
+    # The same seated bodies scored in a problem whose priors were centred from the standing
+    # bases pay ~1.5 rad per leg joint; window_cost centres them on the sit mode instead.
+    built = S.window_problem(model, data, stand, cfg, x0=S._Window(model, 3, model.n_shape).pack(sit))
+    from_stand = sum(float(r @ r) for r, _ in (b.residuals(built.x0) for b in built.cost_blocks))
+    own = S.window_cost(model, data, sit, cfg)
+    assert own < from_stand
+    assert S.window_cost(model, data, stand, cfg) == pytest.approx(
+        sum(float(r @ r) for r, _ in (b.residuals(S.window_problem(model, data, stand, cfg).x0)
+                                      for b in S.window_problem(model, data, stand, cfg).cost_blocks)))
+
+
+def test_mode_seed_slides_free_frames_along_their_camera_rays(model, walk):
+    from prox_drake.body.start_poses import start_pose
+
+    cfg = S.SequenceConfig(frame=walk["cfg"], init_sigma=0.0)
+    data, seed = walk["data"][:4], walk["init"][:4]
+    out = S.mode_seed(model, data, seed, cfg, "sit", fixed={0})
+    assert out[0] is seed[0]  # pinned frames are kept
+    cam = data[0].camera.p_WC
+    for p, q in zip(seed[1:], out[1:]):
+        assert np.allclose(q.pose, start_pose(model, "sit")) and np.allclose(q.global_rotation, p.global_rotation)
+        a, b = p.translation - cam, q.translation - cam  # ANNY: root offset zero
+        assert np.linalg.norm(np.cross(a, b)) < 1e-9 * np.linalg.norm(a) * np.linalg.norm(b)  # same ray
+        assert 0.7 < (b @ a) / (a @ a) < 1.35  # within the depth search's scales
+    smooth = S.mode_seed(model, data, seed, cfg.with_(init_sigma=2.0), "sit")
+    assert all(np.allclose(q.pose, start_pose(model, "sit")) for q in smooth)  # smoothing keeps a common pose
+
+
+def test_window_candidates_keep_the_cheapest_feasible_solution(model, walk):
+    cfg = S.SequenceConfig(frame=walk["cfg"], window=4, iterations=3, rounds=1, mode_candidates=("sit",))
+    data, seed = walk["data"][:4], walk["init"][:4]
+    params, report = S.fit_window_candidates(model, data, seed, cfg)
+    assert set(report.candidates) == {"seed", "sit"} and report.candidate in report.candidates
+    assert report.candidates[report.candidate] == min(report.candidates.values()) or report.max_violation > 1e-3
+    assert S.window_cost(model, data, params, cfg) == pytest.approx(report.candidates[report.candidate])
+    # A walk: the standing per-frame seed wins over the seated candidate.
+    assert report.candidate == "seed"
+    one, _ = S.fit_window_candidates(model, data, seed, cfg.with_(mode_candidates=()))
+    assert all(np.allclose(a.translation, b.translation) for a, b in zip(one, params))
+
+
 def test_window_program_for_reference_solvers(model, walk):
     from prox_drake.fit.sequence_program import build_window_program, solve_window_program
 
@@ -272,8 +321,12 @@ def test_driver_writes_every_frame_and_resumes(model, walk, tmp_path):
     try:
         cfg = S.SequenceConfig(frame=walk["cfg"], window=5, overlap=2, iterations=2, rounds=1)
         out = tmp_path / "out"
-        s1 = fit_recording_sequence(ds, rec, model, cfg, out, progress=False, init_results=init_dir)
+        calls = []
+        s1 = fit_recording_sequence(ds, rec, model, cfg, out, progress=False, init_results=init_dir,
+                                    on_window=lambda s, e, ks, ke, rep, sec: calls.append((s, e, ks, ke, sec)))
         assert sorted(s1.fitted) == frames and s1.windows == [(0, 5), (3, 8)] and not s1.failed
+        assert [c[:2] for c in calls] == s1.windows and all(c[4] > 0 for c in calls)
+        assert calls[0][3] == calls[1][2]  # the first window's kept frames end where the second's start
         assert [f for f, _ in s1.bridged] == [frames[5]]
         r5 = read_frame_result(out, rec, frames[5])
         assert r5.metadata["bridged"] is True and r5.metadata["sequence"] is True and r5.metadata["window"] == "3:8"

@@ -27,7 +27,7 @@ from prox_drake.body import BodyModel, BodyParams
 from prox_drake.errors import InputError
 from prox_drake.fit.frame import FrameData
 from prox_drake.fit.run import RecordingSummary, frame_data, load_scene_for, select_frames
-from prox_drake.fit.sequence import SequenceConfig, fit_window, seed_window, window_plan
+from prox_drake.fit.sequence import SequenceConfig, fit_window_candidates, seed_window, window_plan
 from prox_drake.io import FrameResult, ProxDataset, read_frame_result, result_done, write_frame_result, write_run_config
 
 
@@ -79,7 +79,8 @@ def _to_result(model: BodyModel, params: BodyParams, report, window: tuple[int, 
     stage = {"stage": f"sequence window {window[0]}:{window[1]}", "solver": report.solver, "status": report.status,
              "success": bool(report.success), "iterations": report.iterations, "time": report.time,
              "cost_terms": report.cost_terms, "max_violation": report.max_violation, "violated": report.violated,
-             "rounds": getattr(report, "rounds", 1)}  # fmt: skip
+             "rounds": getattr(report, "rounds", 1), "candidate": getattr(report, "candidate", "seed"),
+             "candidate_costs": getattr(report, "candidates", {})}  # fmt: skip
     return FrameResult(
         vertices=out.vertices.astype(np.float32), joints=out.joints.astype(np.float32),
         keypoints=out.keypoints.astype(np.float32), params=params.as_dict(), model=model.name,
@@ -93,13 +94,17 @@ def _to_result(model: BodyModel, params: BodyParams, report, window: tuple[int, 
 
 def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, config: SequenceConfig,
                            out: str | Path, frames: str | None = None, overwrite: bool = False,
-                           progress: bool = True, init_results: str | Path | None = None) -> SequenceSummary:
+                           progress: bool = True, init_results: str | Path | None = None,
+                           on_window=None) -> SequenceSummary:
     """Fit the selected frames of one recording as one sequence (see the module docstring).
 
     Args:
         frames: frame selection as ``run.select_frames`` (the selection is the sequence).
         init_results: a per-frame results folder to start from (its ``param_*``); frames
             without a result there start from interpolation.  Default: tracking.
+        on_window: optional callable(start, end, keep_start, keep_end, report, seconds) called
+            after each fitted window has been written (``seconds``: the window's wall time,
+            loading and writing included); the benchmark records time and memory per window.
     """
     from tqdm import tqdm
 
@@ -153,7 +158,7 @@ def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, con
         if init_results is not None:
             init = [_read_params(model, init_results, rec, f) for f in names[s:e]]
         seed = seed_window(model, data, config, init, previous)
-        params, report = fit_window(model, data, seed, config, pinned, shape)
+        params, report = fit_window_candidates(model, data, seed, config, pinned, shape)
         if shape is None:
             shape = params[0].shape.copy()
         seconds = (time.perf_counter() - t0) / max(ke - ks, 1)
@@ -167,6 +172,8 @@ def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, con
                 summary.bridged.append((names[i], why))
         summary.windows.append((s, e))
         memory = {i: params[i - s] for i in range(s, e)}
+        if on_window is not None:
+            on_window(s, e, ks, ke, report, time.perf_counter() - t0)
         bar.update(ke - ks)
         bar.set_postfix(s_per_frame=f"{seconds:.2f}", ok=f"{report.success}")
     bar.close()

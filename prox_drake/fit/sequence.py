@@ -29,7 +29,13 @@ position, velocity and acceleration: the frames after the join are fitted with t
 acceleration terms reaching into the pinned ones.  A window keeps (outputs) its frames from
 the middle of the overlap with the previous window to the middle of the next overlap.
 Windows are independent programs, so their memory is bounded by one window (the body
-model's PointSet cache, one entry per screened vertex set, still grows with the frames fitted).
+model's PointSet cache is bounded too: ``body.model.POINT_SET_CACHE``).
+
+Within a window, each active-set round rebuilds the terms from the previous round's
+solution, so every frame's L2 pose prior is centred on the mode nearest its current pose
+(``frame.nearest_pose_mode``).  Optionally (``SequenceConfig.mode_candidates``) a window is
+also solved from a seed in another start pose (``mode_seed``) and the solution of lowest
+``window_cost`` (pose priors at each frame's nearest mode) is kept.
 
 Frames without a usable detection (``None``) get no keypoint term but keep the priors and the
 scene terms (non-penetration, contact); the temporal terms bridge them, starting from an
@@ -45,6 +51,7 @@ import numpy as np
 
 from prox_drake.body import BodyModel, BodyParams, FitLayout, LayoutSpec
 from prox_drake.body.contact import contact_union
+from prox_drake.body.start_poses import start_pose
 from prox_drake.fit import terms as T
 from prox_drake.fit.blocks import FrameBlock, LinearBlock
 from prox_drake.fit.config import FitConfig, Stage
@@ -56,6 +63,7 @@ from prox_drake.fit.frame import (
     depth_context,
     fit_frame,
     scene_context,
+    scene_depth_search,
 )
 from prox_drake.fit.gn import solve_blocks
 from prox_drake.fit.state import FitState
@@ -88,6 +96,14 @@ class SequenceConfig:
             standard deviation in frames (``smooth_params``; 0: off).
         contact_parts: parts for the contact-static term (LEMO: feet and gluteus);
             contact_vertices: their farthest-point sample size.
+        mode_candidates: start poses (``body.start_poses``, e.g. ``("sit",)``) each window is
+            also solved from (``mode_seed``: every free frame in that pose, slid along its
+            camera ray to the depth the scene supports); the window keeps the feasible
+            solution of lowest ``window_cost``.  Off by default: measured on the synthetic
+            sit-down (benchmarks/RESULTS.md), a standalone window started from the ground
+            truth ends at a lower cost than from the per-frame fits (a local minimum, not the
+            cost), and one started seated reached PJE 51 vs 73 mm on frames 0-29 -- but at a
+            higher window cost, so the comparison keeps the per-frame seed; twice the time.
     """
 
     frame: FitConfig = field(default_factory=FitConfig)
@@ -107,6 +123,7 @@ class SequenceConfig:
     init_sigma: float = 2.0
     contact_parts: tuple[str, ...] = ("L_Leg", "R_Leg", "gluteus")
     contact_vertices: int = 200
+    mode_candidates: tuple[str, ...] = ()
 
     def __post_init__(self):
         if self.window < 3:
@@ -526,8 +543,11 @@ def fit_window(model: BodyModel, frames: list[FrameData | None], init: list[Body
     x = None
     report = None
     problem = None
+    bases = list(init)
     for round_ in range(max(cfg.rounds, 1)):  # active-set rounds over the whole window
-        problem = window_problem(model, frames, init, cfg, pinned, shape, extra, x)
+        # Each round's states start from the last round's solution, so every frame's L2 pose
+        # prior is centred on the mode nearest its current pose (``frame.nearest_pose_mode``).
+        problem = window_problem(model, frames, bases, cfg, pinned, shape, extra, x)
         groups = list(problem.win.index)
         report = solve_blocks(problem.cost_blocks, problem.con_blocks, problem.lb, problem.ub, problem.x0,
                               damping_groups=groups, max_iterations=cfg.iterations, ftol=cfg.ftol,
@@ -536,6 +556,7 @@ def fit_window(model: BodyModel, frames: list[FrameData | None], init: list[Body
         if not check:
             break
         params = problem.win.unpack(x, init)
+        bases = params
         added = False
         for t, p in enumerate(params):
             if pinned and t in pinned:
@@ -550,6 +571,69 @@ def fit_window(model: BodyModel, frames: list[FrameData | None], init: list[Body
     report.time = time.perf_counter() - t_start
     report.rounds = round_ + 1
     return problem.win.unpack(report.x, init), report
+
+
+def window_cost(model: BodyModel, frames: list[FrameData | None], params: list[BodyParams], cfg: SequenceConfig,
+                pinned: dict[int, BodyParams] | None = None, shape: np.ndarray | None = None) -> float:
+    """Total cost of a window's solution (T BodyParams), every frame's pose prior centred on the
+    mode nearest its own pose (a max-mixture prior, as per frame), so solutions reached from
+    different seeds are compared on the same cost."""
+    problem = window_problem(model, frames, params, cfg, pinned, shape)
+    return float(sum(float(r @ r) for r, _ in (b.residuals(problem.x0, with_jacobian=False)
+                                                for b in problem.cost_blocks)))
+
+
+def mode_seed(model: BodyModel, frames: list[FrameData | None], seed: list[BodyParams], cfg: SequenceConfig,
+              mode: str, fixed=frozenset()) -> list[BodyParams]:
+    """A window seed with every frame not in ``fixed`` put in the start pose ``mode`` (its
+    translation and global rotation kept), slid along its camera ray to the depth the scene
+    supports (``frame.scene_depth_search``, as the per-frame fit does before its scene stage),
+    then Gaussian-smoothed in time (``cfg.init_sigma``).  Without a scene only the pose changes."""
+    fc = cfg.frame
+    pose = start_pose(model, mode)
+    known = [f for f in frames if f is not None]
+    scene = next((f.scene for f in known if f.scene is not None), None)
+    ctx = scene_context(model, fc) if scene is not None else None
+    out = []
+    for t, p in enumerate(seed):
+        if t in fixed:
+            out.append(p)
+            continue
+        q = p.copy()
+        q.pose = pose.copy()
+        if ctx is not None:
+            data = frames[t] if frames[t] is not None else _placeholder(frames)
+            data = data if data.scene is not None else replace(data, scene=scene)
+            found = scene_depth_search(model, q, data, fc, ctx)
+            q = found[0] if isinstance(found, list) else found
+        out.append(q)
+    return smooth_params(out, cfg.init_sigma, fixed=set(fixed))
+
+
+def fit_window_candidates(model: BodyModel, frames: list[FrameData | None], seed: list[BodyParams],
+                          cfg: SequenceConfig, pinned: dict[int, BodyParams] | None = None,
+                          shape: np.ndarray | None = None):
+    """Solve a window from ``seed`` and from one ``mode_seed`` per ``cfg.mode_candidates``;
+    keep the feasible solution of lowest ``window_cost`` (the least violating when none is).
+
+    Returns ((T,) BodyParams, SolveReport of the kept solve with ``time`` over all candidates,
+    ``candidate`` (its label: "seed" or the mode) and ``candidates`` (label -> window cost)).
+    """
+    t0 = time.perf_counter()
+    fixed = set(pinned or {})
+    seeds = [("seed", seed)] + [(m, mode_seed(model, frames, seed, cfg, m, fixed)) for m in cfg.mode_candidates]
+    best, costs = None, {}
+    tol = 10 * cfg.frame.solver.feasibility
+    for label, s in seeds:
+        params, report = fit_window(model, frames, s, cfg, pinned, shape)
+        costs[label] = window_cost(model, frames, params, cfg, pinned, shape)
+        key = (max(report.max_violation - tol, 0.0), costs[label])
+        if best is None or key < best[0]:
+            best = (key, label, params, report)
+    _, label, params, report = best
+    report.time = time.perf_counter() - t0
+    report.candidate, report.candidates = label, costs
+    return params, report
 
 
 def seed_window(model: BodyModel, frames: list[FrameData | None], cfg: SequenceConfig,
@@ -593,7 +677,7 @@ def fit_sequence(model: BodyModel, frames: list[FrameData | None], cfg: Sequence
         n_pin = keep_s - s if cfg.pinned is None else min(cfg.pinned, keep_s - s)
         pinned = {i: previous[i] for i in range(n_pin) if i in previous}
         seed = seed_window(model, frames[s:e], cfg, None if init is None else init[s:e], previous)
-        params, report = fit_window(model, frames[s:e], seed, cfg, pinned, shape)
+        params, report = fit_window_candidates(model, frames[s:e], seed, cfg, pinned, shape)
         reports.append(((s, e), report))
         shape = params[0].shape.copy()  # one shape for the sequence: the first window's
         for i in range(keep_s, keep_e):
