@@ -47,6 +47,9 @@ ROWS = {
     "start depth from the least foreshortened edge": ("rgb", {"init_depth": "least_foreshortened"}, {}),
     "defaults (prox)": ("prox", {}, {}),
     "3 depth candidates (prox)": ("prox", {"depth_candidates": 3}, {}),
+    "population shape prior (prox)": ("prox", {"shape_prior": "population"}, {}),
+    "pose prior x2 in the last two stages": ("rgb", {}, {"by_stage": {"body fine": {"pose_prior": 100.0},
+                                                                        "scene": {"pose_prior": 60.0}}}),
 }
 
 
@@ -56,7 +59,9 @@ def _config(name: str):
     from prox_drake.fit.config import FitConfig, SolverConfig, default_stages
 
     mode, changes, stage_changes = ROWS[name]
-    stages = tuple(replace(s, **stage_changes) for s in default_stages())
+    stage_changes = dict(stage_changes)
+    per_stage = stage_changes.pop("by_stage", {})  # {stage name: changes} for single stages
+    stages = tuple(replace(s, **stage_changes, **per_stage.get(s.name, {})) for s in default_stages())
     return FitConfig(mode=mode, solver=SolverConfig(name="gn"), stages=stages, **changes)
 
 
