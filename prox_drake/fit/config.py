@@ -137,7 +137,8 @@ class FitConfig:
         depth_candidates: scene modes: how many depths along the camera ray
             (``frame.scene_depth_search``, best rigid scores at least 5 % apart) get a short
             solve of the scene stage (``depth_trial_iterations`` Gauss-Newton iterations); the
-            cheapest goes on.  1: the best rigid score alone.
+            cheapest goes on.  1 (default): the best rigid score alone; 3 measured far worse
+            (the cost prefers depths where more contact vertices touch something).
         init_depth: the start's camera depth from the 2D torso: "sides" (default, PROX's
             mean of the two shoulder-hip edges) or "least_foreshortened" (the smallest
             similar-triangles estimate over the four torso edges: a better start depth, mean
