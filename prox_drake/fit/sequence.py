@@ -604,8 +604,7 @@ def mode_seed(model: BodyModel, frames: list[FrameData | None], seed: list[BodyP
         if ctx is not None:
             data = frames[t] if frames[t] is not None else _placeholder(frames)
             data = data if data.scene is not None else replace(data, scene=scene)
-            found = scene_depth_search(model, q, data, fc, ctx)
-            q = found[0] if isinstance(found, list) else found
+            q = scene_depth_search(model, q, data, fc, ctx)[0]
         out.append(q)
     return smooth_params(out, cfg.init_sigma, fixed=set(fixed))
 
