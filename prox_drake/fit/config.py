@@ -125,8 +125,9 @@ class FitConfig:
         start_poses: start-pose candidates (``body.start_poses``) tried by the initialisation;
             "sit" only when the 2D thighs look seated (see ``seated_gate``).
         seated_gate: the seated start is tried when the hip-to-knee image height is below this
-            fraction of the 2D torso length (a standing thigh, ~0.8 torso lengths long,
-            projects at least ~0.5 unless seen from steeply above).
+            fraction of the 2D torso length.  Measured on the priors benchmark's frames:
+            standing and walking 0.61-0.81, seated 0.07-0.40; a body seated facing away from a
+            camera above it (the sit-down sequence's last frames) 0.52-0.58, hence 0.6.
         pose_prior_modes: modes (``body.start_poses``) of the L2 pose prior; each stage centres
             the prior on the mode nearest its start (``frame.nearest_pose_mode``).
         swap_trial: when the shoulders' left/right order contradicts the hips, eyes and ears,
@@ -171,7 +172,7 @@ class FitConfig:
     stature: float | None = None
     gender: float | None = None
     start_poses: tuple[str, ...] = ("stand", "sit")
-    seated_gate: float = 0.5
+    seated_gate: float = 0.6
     pose_prior_modes: tuple[str, ...] = ("stand", "sit")
     swap_trial: bool = True
     limb_trial: bool = False
