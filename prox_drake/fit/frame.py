@@ -24,7 +24,7 @@ from prox_drake.fit.config import FitConfig, Stage
 from prox_drake.fit.gn import solve_gauss_newton
 from prox_drake.fit.blocks import frame_blocks
 from prox_drake.fit.lbfgs import solve_lbfgs, total_cost
-from prox_drake.fit.limb_trial import limb_depth_trial
+from prox_drake.fit.limb_trial import ARM_CHAIN, limb_depth_trial
 from prox_drake.fit.priors import AnatomicalPosePrior, AnnyShapePrior
 from prox_drake.fit.program import SolveReport, build_program, solve
 from prox_drake.fit.state import FitState
@@ -257,9 +257,6 @@ def facing_votes(kp: np.ndarray, min_px: float = 2.0) -> dict[str, int]:
         if left[2] > 0 and right[2] > 0 and abs(dx) >= min_px:
             votes[pair] = 1 if dx > 0 else -1
     return votes
-
-
-ARM_CHAIN = ("Shoulder", "Elbow", "Wrist")
 
 
 def arm_swap_repaired(data: FrameData) -> FrameData | None:

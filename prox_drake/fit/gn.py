@@ -146,8 +146,9 @@ def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight
     Single frames (n <= DENSE_LIMIT) first try the dense active-set solver (``dense_qp.py``)
     on the same elastic QP with its slacks eliminated (rows priced at ``elastic_weight``): its
     answer is the exact minimiser.  Clarabel solves the QP when the active-set solver declines
-    (it does on a few per cent of the steps; Clarabel took 8-12 ms per step QP, up to ~100 ms
-    from inside furniture, ~30 % of a frame's fit before).
+    (~16 % of the steps on the solver benchmark, about half on seated frames in contact with
+    hundreds of rows; Clarabel took 8-12 ms per step QP, up to ~100 ms from inside furniture,
+    ~30 % of a frame's fit before).
     """
     floor = 1e-6 * max(diag.max(initial=1.0), 1.0)
     if n <= DENSE_LIMIT:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from prox_drake.body import BODY25_NAMES, FitLayout, LayoutSpec
+from prox_drake.fit.state import FitState
 
 _IDX = {n: i for i, n in enumerate(BODY25_NAMES)}
 
@@ -30,6 +31,7 @@ ARM_JOINTS = {
     "smplx": {"L": ("L_Shoulder", "L_Elbow"), "R": ("R_Shoulder", "R_Elbow")},
 }
 FLIPS = ("upper arm", "forearm", "both")
+ARM_CHAIN = ("Shoulder", "Elbow", "Wrist")  # BODY_25 keypoints of an arm, without the side letter
 
 
 @dataclass
@@ -61,7 +63,7 @@ def on_ray(p_target: np.ndarray, p_current: np.ndarray, p_WC: np.ndarray) -> np.
 
 def arm_targets(kp: np.ndarray, side: str, flip: str, p_WC: np.ndarray) -> np.ndarray:
     """(2, 3) elbow and wrist targets (W) of one alternative, on the current image rays."""
-    s, e, w = (kp[_IDX[side + n]] for n in ("Shoulder", "Elbow", "Wrist"))
+    s, e, w = (kp[_IDX[side + n]] for n in ARM_CHAIN)
     e2 = mirror_in_depth(s, e, p_WC) if flip in ("upper arm", "both") else e
     forearm = w - e
     if flip in ("forearm", "both"):
@@ -73,9 +75,8 @@ def arm_targets(kp: np.ndarray, side: str, flip: str, p_WC: np.ndarray) -> np.nd
 def arm_ik(model, params, side: str, targets: np.ndarray, iterations: int = 12, regularisation: float = 1e-4,
            tolerance: float = 0.005):
     """Params with the arm's joints moved so its elbow and wrist keypoints reach ``targets``
-    (within the joints' limits); returns (params, residual norm m, elbow and wrist stacked)."""
-    from prox_drake.fit.state import FitState
-
+    (within the joints' limits); returns (params, norm of the stacked elbow and wrist
+    residuals, m)."""
     joints = ARM_JOINTS[model.name][side]
     layout = FitLayout(model, LayoutSpec(joints=tuple((j, "xyz") for j in joints), free_global_rotation=False,
                                          free_translation=False))
@@ -122,8 +123,8 @@ def limb_depth_trial(model, params, observed: np.ndarray, camera, score, max_ik_
             elbow and wrist are all detected.
         camera: the colour camera (its centre p_WC).
         score: params -> float, the cost that decides (the next stage's terms).
-        max_ik_residual: alternatives the arm cannot reach within this (m, summed over
-            elbow and wrist; e.g. past a joint limit) are skipped.
+        max_ik_residual: alternatives the arm cannot reach within this (m, norm of the
+            stacked elbow and wrist residuals; e.g. past a joint limit) are skipped.
         min_gain: an alternative is kept only when it lowers the cost by this fraction of the
             current cost (a near tie says the view cannot tell; keep the local solution).
 
@@ -135,7 +136,7 @@ def limb_depth_trial(model, params, observed: np.ndarray, camera, score, max_ik_
     trials = []
     best, best_cost = params, score(params)
     for side in ("L", "R"):
-        if not all(observed[_IDX[side + n], 2] > 0 for n in ("Shoulder", "Elbow", "Wrist")):
+        if not all(observed[_IDX[side + n], 2] > 0 for n in ARM_CHAIN):
             continue
         kp = model.forward(best, vertex_ids=[0]).keypoints
         base, base_cost, chosen = best, best_cost, None

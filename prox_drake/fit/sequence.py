@@ -616,13 +616,18 @@ def fit_window_candidates(model: BodyModel, frames: list[FrameData | None], seed
     keep the feasible solution of lowest ``window_cost`` (the least violating when none is).
 
     Returns ((T,) BodyParams, SolveReport of the kept solve with ``time`` over all candidates,
-    ``candidate`` (its label: "seed" or the mode) and ``candidates`` (label -> window cost)).
+    ``candidate`` (its label: "seed" or the mode) and ``candidates`` (label -> window cost;
+    empty without mode candidates, where nothing is compared)).
     """
     t0 = time.perf_counter()
     fixed = set(pinned or {})
     seeds = [("seed", seed)] + [(m, mode_seed(model, frames, seed, cfg, m, fixed)) for m in cfg.mode_candidates]
     best, costs = None, {}
     tol = 10 * cfg.frame.solver.feasibility
+    if len(seeds) == 1:  # the default: nothing to compare, so no window cost to evaluate
+        params, report = fit_window(model, frames, seed, cfg, pinned, shape)
+        report.candidate, report.candidates = "seed", {}
+        return params, report
     for label, s in seeds:
         params, report = fit_window(model, frames, s, cfg, pinned, shape)
         costs[label] = window_cost(model, frames, params, cfg, pinned, shape)
