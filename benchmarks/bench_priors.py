@@ -31,6 +31,13 @@ from bench_solvers import slug  # noqa: E402
 
 from prox_drake.paths import cache_dir  # noqa: E402
 
+
+def _stiffness(scale: float) -> tuple:
+    from prox_drake.fit.config import STIFF_JOINTS
+
+    return tuple((j, a, f * scale / 10.0) for j, a, f in STIFF_JOINTS)
+
+
 # name: (mode, FitConfig changes, Stage changes applied to every stage)
 ROWS = {
     "defaults (rgb)": ("rgb", {}, {}),
@@ -44,6 +51,9 @@ ROWS = {
     "one pose-prior mode (stand)": ("rgb", {"pose_prior_modes": ("stand",)}, {}),
     "no arm-swap trial": ("rgb", {"swap_trial": False}, {}),
     "limb depth trial on": ("rgb", {"limb_trial": True}, {}),
+    "no joint stiffness (girdle, hinges)": ("rgb", {"pose_prior_stiffness": ()}, {}),
+    "joint stiffness 3x": ("rgb", {"pose_prior_stiffness": _stiffness(3.0)}, {}),
+    "joint stiffness 30x": ("rgb", {"pose_prior_stiffness": _stiffness(30.0)}, {}),
     "start depth from the least foreshortened edge": ("rgb", {"init_depth": "least_foreshortened"}, {}),
     "defaults (prox)": ("prox", {}, {}),
     "3 depth candidates (prox)": ("prox", {"depth_candidates": 3}, {}),

@@ -106,6 +106,18 @@ def test_fit_facing_attributes(model):
     assert (kp[_K["Neck"]] - kp[_K["MidHip"]]) @ model.body_up > 0.4
     layout = FitLayout(model, default_layout_spec(model, free_shape=True, twist_segments=True))
     assert layout.size == 3 + 3 + 63 + model.n_betas
+    # The pose prior's stiff components: collars (all axes), elbows x/z, knees y/z (14).
+    from prox_drake.fit.config import STIFF_JOINTS
+    from prox_drake.fit.terms import pose_axis_weights
+
+    names = [layout.names[i] for i in layout.variables_of("pose.")]
+    stiff = {n for n, w in zip(names, pose_axis_weights(layout, STIFF_JOINTS)) if w > 1}
+    assert len(stiff) == 14 and "pose.L_Elbow.y" not in stiff and "pose.R_Knee.x" not in stiff
+    # ... and the free elbow axis y is the hinge: it swings the wrist forward/back, not up/down.
+    p = model.rest_params()
+    p.pose[model.joint_index("L_Elbow")] = [0.0, 0.5, 0.0]
+    d = model.forward(p).keypoints[_K["LWrist"]] - kp[_K["LWrist"]]
+    assert abs(d @ model.body_forward) > 5 * abs(d @ model.body_up)
 
 
 def test_root_offset_is_the_centre_of_the_global_rotation(model):

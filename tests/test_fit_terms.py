@@ -74,6 +74,8 @@ def test_prior_jacobians(setup):
     model, layout, base, x0, camera, _ = setup
     _check_residual_term(T.PosePrior(layout, axis_weights=np.array([1.0, 2.0, 3.0])), model, layout, base, x0)
     _check_residual_term(T.ShapePrior(layout, mean=model.default_shape, std=np.full(6, 0.2)), model, layout, base, x0)
+    stiff = T.pose_axis_weights(layout, (("lowerarm01.L", "yz", 10.0), ("L_Elbow", "xz", 4.0)))
+    _check_residual_term(T.PosePrior(layout, axis_weights=stiff), model, layout, base, x0)
     _check_residual_term(T.UprightPrior(layout, model.body_up, np.array([0, 0, 1.0])), model, layout, base, x0)
     _check_residual_term(T.TranslationAnchor(camera, layout, np.zeros(3), 3.0), model, layout, base, x0)
 
@@ -109,6 +111,21 @@ def test_contact_and_depth_jacobians(setup):
     dterm = T.DepthScanToMesh(scan, camera, model.vertex_points(bids), T.rest_vertex_normals(model, bids), rho=0.2)
     # Nearest-neighbour assignments are piecewise constant: keep the FD step inside one piece.
     _check_residual_term(dterm, model, layout, base, x0, rtol=1e-4)
+
+
+def test_pose_axis_weights_name_joints_and_axes(setup):
+    from prox_drake.fit.config import STIFF_JOINTS
+
+    _, layout, _, _, _, _ = setup
+    names = [layout.names[i] for i in layout.variables_of("pose.")]
+    w = T.pose_axis_weights(layout, (("lowerarm01.L", "yz", 10.0), ("clavicle.R", "xyz", 3.0),
+                                     ("clavicle.R", "x", 2.0), ("L_Elbow", "xz", 4.0)))  # SMPL-X name: ignored
+    expect = {"pose.lowerarm01.L.y": 10.0, "pose.lowerarm01.L.z": 10.0, "pose.clavicle.R.x": 6.0,
+              "pose.clavicle.R.y": 3.0, "pose.clavicle.R.z": 3.0}
+    assert w.tolist() == [expect.get(n, 1.0) for n in names]  # factors multiply; the hinge axis x stays 1
+    default = dict(zip(names, T.pose_axis_weights(layout, STIFF_JOINTS)))
+    assert default["pose.shoulder01.L.y"] == 10.0 and default["pose.lowerleg01.R.x"] == 1.0  # knee flexion free
+    assert default["pose.upperarm01.L.y"] == 1.0  # the upper arm's twist is not stiffened
 
 
 def test_gmof_residual_forms():

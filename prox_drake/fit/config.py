@@ -12,6 +12,13 @@ from dataclasses import asdict, dataclass, field, replace
 from prox_drake.fit.priors import PosePriorConfig
 
 MODES = ("rgb", "prox", "smplifyd", "proxd")
+# (joint, local axes, factor) of FitConfig.pose_prior_stiffness: ANNY, then SMPL-X names.
+STIFF_JOINTS = tuple(
+    [(f"{b}.{s}", "xyz", 10.0) for b in ("clavicle", "shoulder01") for s in "LR"]
+    + [(f"{b}.{s}", "yz", 10.0) for b in ("lowerarm01", "lowerleg01") for s in "LR"]
+    + [(f"{s}_Collar", "xyz", 10.0) for s in "LR"] + [(f"{s}_Elbow", "xz", 10.0) for s in "LR"]
+    + [(f"{s}_Knee", "yz", 10.0) for s in "LR"]
+)
 SOLVERS = ("snopt", "ipopt", "gn", "gn+snopt", "gn+ipopt", "lbfgs")
 
 
@@ -145,6 +152,16 @@ class FitConfig:
             similar-triangles estimate over the four torso edges: a better start depth, mean
             error 0.23 vs 0.61 m, yet worse final fits on the priors benchmark).
         scene_box: keep the root inside the scene mesh's bounding box (a linear constraint).
+        pose_prior_stiffness: factors on the L2 pose prior's per-component weight, as
+            ``(joint, local axes, factor)``; joints the model lacks are ignored (ANNY and SMPL-X
+            names are both listed).  Default: the shoulder girdle (ANNY's clavicle and
+            shoulder01 bones, SMPL-X's collars) and the elbows' and knees' non-hinge axes
+            (ANNY lowerarm01 / lowerleg01 Y twist and Z ab/adduction; SMPL-X elbow x twist and
+            z, knee y and z) are 10x stiffer: the girdle moves little and in step with the
+            arm, elbow and knee are hinges (AAOS ranges: elbow ab/adduction none; knee
+            varus/valgus a few degrees, twist 0 when extended), and BODY_25's shoulder and
+            elbow keypoints cannot tell girdle from upper arm, nor a hinge from a twisted ball
+            joint.  Measured in benchmarks/RESULTS.md (priors table).
     """
 
     mode: str = "prox"
@@ -180,6 +197,7 @@ class FitConfig:
     init_depth: str = "sides"
     depth_trial_iterations: int = 8
     scene_box: bool = True
+    pose_prior_stiffness: tuple[tuple[str, str, float], ...] = STIFF_JOINTS
 
     def __post_init__(self):
         if self.mode not in MODES:

@@ -328,7 +328,8 @@ def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: Fi
             costs.append(AnatomicalPosePrior(layout, config=config.pose_prior_config, weight=stage.pose_prior))
         else:
             mean = layout.pack(replace_pose(state.base, nearest_pose_mode(model, state.base.pose, config)))
-            costs.append(T.PosePrior(layout, mean=mean[layout.variables_of("pose.")], weight=stage.pose_prior))
+            costs.append(T.PosePrior(layout, axis_weights=T.pose_axis_weights(layout, config.pose_prior_stiffness),
+                                     mean=mean[layout.variables_of("pose.")], weight=stage.pose_prior))
     if layout.spec.free_global_rotation and stage.upright_prior > 0 and ctx.get("upright", True):
         costs.append(T.UprightPrior(layout, model.body_up, _world_up(data.camera), weight=stage.upright_prior))
     if stage.free_shape and stage.shape_prior > 0:

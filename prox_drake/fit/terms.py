@@ -147,6 +147,18 @@ class PosePrior(Term):
         return self._sqrt_w * (theta - self._mean), np.diag(self._sqrt_w)
 
 
+def pose_axis_weights(layout: FitLayout, stiffness=()) -> np.ndarray:
+    """(n_pose,) weights of ``PosePrior`` over the layout's ``pose.*`` variables: 1, times the
+    factor of every ``(joint, axes, factor)`` of ``stiffness`` naming that joint and axis."""
+    names = [layout.names[i] for i in layout.variables_of("pose.")]
+    w = np.ones(len(names))
+    for joint, axes, factor in stiffness:
+        for a in axes:
+            key = f"pose.{joint}.{a}"
+            w[[i for i, n in enumerate(names) if n == key]] *= factor
+    return w
+
+
 @dataclass
 class ShapePrior(Term):
     """Gaussian prior on the free shape values: ``s = (shape - mean) / std``."""
