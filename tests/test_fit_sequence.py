@@ -269,7 +269,8 @@ def test_mode_seed_slides_free_frames_along_their_camera_rays(model, walk):
 
 
 def test_window_candidates_keep_the_cheapest_feasible_solution(model, walk):
-    cfg = S.SequenceConfig(frame=walk["cfg"], window=4, iterations=3, rounds=1, mode_candidates=("sit",))
+    cfg = S.SequenceConfig(frame=walk["cfg"], window=4, iterations=3, rounds=1, mode_candidates=("sit",),
+                           candidate_iterations=0)
     data, seed = walk["data"][:4], walk["init"][:4]
     params, report = S.fit_window_candidates(model, data, seed, cfg)
     assert set(report.candidates) == {"seed", "sit"} and report.candidate in report.candidates
@@ -277,8 +278,51 @@ def test_window_candidates_keep_the_cheapest_feasible_solution(model, walk):
     assert S.window_cost(model, data, params, cfg) == pytest.approx(report.candidates[report.candidate])
     # A walk: the standing per-frame seed wins over the seated candidate.
     assert report.candidate == "seed"
+    # Screened: each seed gets a 1-iteration solve, the winner then the full one, which only
+    # lowers the cost it was chosen by.
+    screened, rep = S.fit_window_candidates(model, data, seed, cfg.with_(candidate_iterations=1))
+    assert rep.candidate == "seed" and rep.candidates["sit"] > rep.candidates["seed"]
+    assert S.window_cost(model, data, screened, cfg) <= rep.candidates["seed"] * (1 + 1e-6)
     one, _ = S.fit_window_candidates(model, data, seed, cfg.with_(mode_candidates=()))
     assert all(np.allclose(a.translation, b.translation) for a, b in zip(one, params))
+
+
+def test_tracked_seeds_carry_the_end_of_a_window_back_to_its_start(model, walk):
+    # Per-frame starts that are good only at the last frame (the ground truth there, a body
+    # 30 cm off elsewhere): backward tracking carries the last frame's fit to the others.
+    data = walk["data"][:4]
+    gt = walk["gt_kp"][:4]
+    bad = [p.copy() for p in walk["init"][:4]]
+    for p in bad[:3]:
+        p.translation = p.translation + np.array([0.0, -0.3, 0.0])
+    cfg = S.SequenceConfig(frame=walk["cfg"], track_iterations=6)
+    back = S.track_backward(model, data, cfg, bad)
+    err = lambda ps: np.linalg.norm(_kp(model, ps) - gt, axis=-1).mean(axis=1)  # noqa: E731
+    assert err(bad)[:3].min() > 0.2 and err(back).max() < 0.1
+    pinned = {0: bad[0]}
+    seeds = S.tracked_seeds(model, data, cfg, bad, pinned, back)
+    assert set(seeds) == {"forward", "backward"}
+    assert all(seeds[k][0] is bad[0] for k in seeds)  # pinned frames are kept
+    assert all(b is s for b, s in zip(back[1:], seeds["backward"][1:]))
+    fwd = S.track(model, data[1:], cfg.frame, start=bad[0], iterations=6)  # from the last pinned frame
+    assert all(np.allclose(a.translation, b.translation) and np.allclose(a.pose, b.pose)
+               for a, b in zip(fwd, seeds["forward"][1:]))
+    assert S.tracked_seeds(model, data, cfg, None, pinned, back) == {}  # tracking is the seed already
+    only = S.tracked_seeds(model, data, cfg.with_(track_candidates=("backward",)), bad, {}, back)
+    assert set(only) == {"backward"}
+    with pytest.raises(ValueError, match="track_candidates"):
+        S.SequenceConfig(track_candidates=("sideways",))
+
+
+def test_window_candidates_skip_seeds_that_repeat_one_already_listed(model, walk):
+    cfg = S.SequenceConfig(frame=walk["cfg"], window=4, iterations=2, rounds=1)
+    data, seed = walk["data"][:4], walk["init"][:4]
+    far = [p.copy() for p in seed]
+    for p in far:
+        p.translation = p.translation + np.array([0.0, 0.2, 0.0])
+    params, report = S.fit_window_candidates(model, data, seed, cfg, tracked={"forward": list(seed), "backward": far})
+    assert report.skipped == ["forward"] and set(report.candidates) == {"seed", "backward"}
+    assert report.candidates[report.candidate] == min(report.candidates.values()) or report.max_violation > 1e-3
 
 
 def test_window_program_for_reference_solvers(model, walk):
@@ -319,7 +363,7 @@ def test_driver_writes_every_frame_and_resumes(model, walk, tmp_path):
     doc["people"] = []
     path.write_text(json.dumps(doc))
     try:
-        cfg = S.SequenceConfig(frame=walk["cfg"], window=5, overlap=2, iterations=2, rounds=1)
+        cfg = S.SequenceConfig(frame=walk["cfg"], window=5, overlap=2, iterations=2, rounds=1, track_iterations=3)
         out = tmp_path / "out"
         calls = []
         s1 = fit_recording_sequence(ds, rec, model, cfg, out, progress=False, init_results=init_dir,
@@ -331,6 +375,10 @@ def test_driver_writes_every_frame_and_resumes(model, walk, tmp_path):
         r5 = read_frame_result(out, rec, frames[5])
         assert r5.metadata["bridged"] is True and r5.metadata["sequence"] is True and r5.metadata["window"] == "3:8"
         assert read_frame_result(out, rec, frames[0]).metadata["bridged"] is False
+        stage = json.loads(r5.metadata["stages_json"])[0]  # the window's seed candidates are reported
+        assert stage["candidate"] in ("seed", "forward", "backward")
+        listed = set(stage["candidate_costs"]) | set(stage["candidates_skipped"]) | {"seed"}
+        assert listed == {"seed", "forward", "backward"}
         config = json.loads((out / rec / "config.json").read_text())
         assert config["sequence"]["window"] == 5 and config["fit"]["mode"] == "prox"
         first = {f: read_frame_result(out, rec, f) for f in frames}

@@ -11,7 +11,9 @@ Windows follow ``sequence.window_plan``; each frame is written by exactly one wi
 a window whose kept frames all have results is skipped; the next window then reads its pinned
 frames and the sequence's shape back from those results, so a resumed run continues the
 same trajectory (its free overlap frames start from ``init``/tracking instead of the
-skipped window's unsaved values).  Only one window's frames are held in memory.
+skipped window's unsaved values).  Only one window's frames are held in memory; the backward
+tracking seed (``SequenceConfig.track_candidates``) is computed first, one frame at a time,
+from the recording's last frame back to the first window still to fit, and kept as params only.
 """
 
 from __future__ import annotations
@@ -27,7 +29,14 @@ from prox_drake.body import BodyModel, BodyParams
 from prox_drake.errors import InputError
 from prox_drake.fit.frame import FrameData
 from prox_drake.fit.run import RecordingSummary, frame_data, load_scene_for, select_frames
-from prox_drake.fit.sequence import SequenceConfig, fit_window_candidates, seed_window, window_plan
+from prox_drake.fit.sequence import (
+    SequenceConfig,
+    fit_window_candidates,
+    seed_window,
+    track,
+    tracked_seeds,
+    window_plan,
+)
 from prox_drake.io import FrameResult, ProxDataset, read_frame_result, result_done, write_frame_result, write_run_config
 
 
@@ -80,7 +89,8 @@ def _to_result(model: BodyModel, params: BodyParams, report, window: tuple[int, 
              "success": bool(report.success), "iterations": report.iterations, "time": report.time,
              "cost_terms": report.cost_terms, "max_violation": report.max_violation, "violated": report.violated,
              "rounds": getattr(report, "rounds", 1), "candidate": getattr(report, "candidate", "seed"),
-             "candidate_costs": getattr(report, "candidates", {})}  # fmt: skip
+             "candidate_costs": getattr(report, "candidates", {}),
+             "candidates_skipped": getattr(report, "skipped", [])}  # fmt: skip
     return FrameResult(
         vertices=out.vertices.astype(np.float32), joints=out.joints.astype(np.float32),
         keypoints=out.keypoints.astype(np.float32), params=params.as_dict(), model=model.name,
@@ -90,6 +100,24 @@ def _to_result(model: BodyModel, params: BodyParams, report, window: tuple[int, 
                   "window": f"{window[0]}:{window[1]}", "bridged": bool(bridged), "bridge_reason": bridged,
                   "stages_json": json.dumps([stage], default=float)},
     )  # fmt: skip
+
+
+def _track_backward(dataset: ProxDataset, rec: str, names: list[str], first: int, model: BodyModel,
+                    config: SequenceConfig, camera, scene, init_results, progress: bool) -> list[BodyParams | None]:
+    """``sequence.track_backward`` over frames ``first..`` of the recording, streamed one frame
+    at a time (memory: one frame's data); (len(names),) BodyParams or None."""
+    from tqdm import tqdm
+
+    out: list[BodyParams | None] = [None] * len(names)
+    prev = next((p for p in (_read_params(model, init_results, rec, f) for f in reversed(names[first:]))
+                 if p is not None), None)
+    for i in tqdm(range(len(names) - 1, first - 1, -1), desc=f"{rec} backward tracking", unit="frame",
+                  disable=not progress, leave=False):
+        data, _ = _load(dataset, rec, names[i], camera, scene, config)
+        if data is not None:
+            prev = track(model, [data], config.frame, start=prev, iterations=config.track_iterations)[0]
+            out[i] = prev
+    return out
 
 
 def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, config: SequenceConfig,
@@ -126,6 +154,10 @@ def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, con
     scene_name = dataset.scene_of(rec)
     camera = dataset.camera(scene_name)
     scene = load_scene_for(dataset, scene_name, progress) if config.frame.uses_scene else None
+    backward = None
+    if init_results is not None and "backward" in config.track_candidates:
+        backward = _track_backward(dataset, rec, names, todo[0][0], model, config, camera, scene, init_results,
+                                   progress)
     memory: dict[int, BodyParams] = {}  # results of the last fitted window (also its unsaved overlap frames)
     shape = None
     bar = tqdm(total=len(names), desc=rec, unit="frame", disable=not progress, initial=len(summary.done_before))
@@ -158,7 +190,8 @@ def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, con
         if init_results is not None:
             init = [_read_params(model, init_results, rec, f) for f in names[s:e]]
         seed = seed_window(model, data, config, init, previous)
-        params, report = fit_window_candidates(model, data, seed, config, pinned, shape)
+        tracked = tracked_seeds(model, data, config, init, pinned, None if backward is None else backward[s:e])
+        params, report = fit_window_candidates(model, data, seed, config, pinned, shape, tracked)
         if shape is None:
             shape = params[0].shape.copy()
         seconds = (time.perf_counter() - t0) / max(ke - ks, 1)

@@ -21,8 +21,9 @@ the whole window as the per-frame fit does; ``sequence_program.py`` builds the s
 one Drake program with per-frame bindings for SNOPT/IPOPT.
 
 Long sequences run in overlapping windows (``window_plan``; default 30 frames, 10
-overlapping: measured better than LEMO's 100/30 here, see ``SequenceConfig``).  Each window starts from per-frame results (``init``) or from tracking
-(a full fit of the first frame, then short warm-started fits), takes the frames it shares
+overlapping: measured better than LEMO's 100/30 here, see ``SequenceConfig``).  Each window
+starts from per-frame results (``init``) or from tracking (a full fit of the first frame,
+then short warm-started fits), takes the frames it shares
 with the previous window from that window, and pins the first half of the overlap (pose,
 translation) and the shape to the previous window's result, so the join is continuous in
 position, velocity and acceleration: the frames after the join are fitted with the
@@ -33,9 +34,14 @@ model's PointSet cache is bounded too: ``body.model.POINT_SET_CACHE``).
 
 Within a window, each active-set round rebuilds the terms from the previous round's
 solution, so every frame's L2 pose prior is centred on the mode nearest its current pose
-(``frame.nearest_pose_mode``).  Optionally (``SequenceConfig.mode_candidates``) a window is
-also solved from a seed in another start pose (``mode_seed``) and the solution of lowest
-``window_cost`` (pose priors at each frame's nearest mode) is kept.
+(``frame.nearest_pose_mode``).
+
+Seeds are candidates (``fit_window_candidates``): a window started from per-frame fits is also
+seeded by tracking (``SequenceConfig.track_candidates``: forward from its last pinned frame,
+backward from the end of the recording, ``tracked_seeds``) and, optionally
+(``SequenceConfig.mode_candidates``), by a start pose (``mode_seed``); seeds are screened by
+a short solve and the one of lowest ``window_cost`` (pose priors at each frame's nearest
+mode) is solved in full.
 
 Frames without a usable detection (``None``) get no keypoint term but keep the priors and the
 scene terms (non-penetration, contact); the temporal terms bridge them, starting from an
@@ -104,6 +110,19 @@ class SequenceConfig:
             truth ends at a lower cost than from the per-frame fits (a local minimum, not the
             cost), and one started seated reached PJE 51 vs 73 mm on frames 0-29 -- but at a
             higher window cost, so the comparison keeps the per-frame seed; twice the time.
+        track_candidates: tracked seeds each window is also solved from, when it starts from
+            per-frame fits: "forward" (each frame warm-started from the previous one, from the
+            window's last pinned frame or its first per-frame fit) and "backward" (one pass
+            over the whole sequence from its last frame to its first, sliced per window).
+            Tracking carries a pose the per-frame fit finds only at some frames (a seat reached
+            at the end of a sit-down) through the frames where it does not (the descent, whose
+            half-seated poses are far from both pose-prior modes); the window keeps the
+            feasible solution of lowest ``window_cost``.
+        candidate_gap: a candidate seed whose 3D BODY_25 keypoints are within this mean
+            distance (m, over the window's free frames) of a seed already listed is not solved.
+        candidate_iterations: when several seeds remain, each is first solved for this many
+            Gauss-Newton iterations in one active-set round and scored by ``window_cost``; only
+            the best goes on to the full solve (0: every seed gets the full solve).
     """
 
     frame: FitConfig = field(default_factory=FitConfig)
@@ -124,8 +143,14 @@ class SequenceConfig:
     contact_parts: tuple[str, ...] = ("L_Leg", "R_Leg", "gluteus")
     contact_vertices: int = 200
     mode_candidates: tuple[str, ...] = ()
+    track_candidates: tuple[str, ...] = ("forward", "backward")
+    candidate_gap: float = 0.03
+    candidate_iterations: int = 5
 
     def __post_init__(self):
+        unknown = set(self.track_candidates) - {"forward", "backward"}
+        if unknown:
+            raise ValueError(f"track_candidates must be 'forward' and/or 'backward', got {sorted(unknown)}")
         if self.window < 3:
             raise ValueError(f"window must be at least 3 frames, got {self.window}")
         if self.overlap < 0:
@@ -609,35 +634,96 @@ def mode_seed(model: BodyModel, frames: list[FrameData | None], seed: list[BodyP
     return smooth_params(out, cfg.init_sigma, fixed=set(fixed))
 
 
+def _seed_gap(model: BodyModel, a: list[BodyParams], b: list[BodyParams], free: list[int]) -> float:
+    """Mean distance (m) between two seeds' 3D BODY_25 keypoints over the frames ``free``."""
+    if not free:
+        return 0.0
+    ka = np.stack([model.forward(a[t], vertex_ids=[0]).keypoints for t in free])
+    kb = np.stack([model.forward(b[t], vertex_ids=[0]).keypoints for t in free])
+    return float(np.linalg.norm(ka - kb, axis=-1).mean())
+
+
 def fit_window_candidates(model: BodyModel, frames: list[FrameData | None], seed: list[BodyParams],
                           cfg: SequenceConfig, pinned: dict[int, BodyParams] | None = None,
-                          shape: np.ndarray | None = None):
-    """Solve a window from ``seed`` and from one ``mode_seed`` per ``cfg.mode_candidates``;
-    keep the feasible solution of lowest ``window_cost`` (the least violating when none is).
+                          shape: np.ndarray | None = None, tracked: dict[str, list[BodyParams]] | None = None):
+    """Solve a window from ``seed``, from each ``tracked`` seed (label -> (T,) BodyParams, see
+    ``tracked_seeds``) and from one ``mode_seed`` per ``cfg.mode_candidates``; keep the feasible
+    solution of lowest ``window_cost`` (the least violating when none is).  A seed within
+    ``cfg.candidate_gap`` of one listed before it is not solved; with
+    ``cfg.candidate_iterations`` the seeds are compared after a short solve and only the
+    best is solved in full (``candidates`` then holds the short solves' costs).
 
     Returns ((T,) BodyParams, SolveReport of the kept solve with ``time`` over all candidates,
-    ``candidate`` (its label: "seed" or the mode) and ``candidates`` (label -> window cost;
-    empty without mode candidates, where nothing is compared)).
+    ``candidate`` (its label: "seed", "forward", "backward" or the mode), ``candidates`` (label
+    -> window cost; empty when only the seed was solved, where nothing is compared) and
+    ``skipped`` (labels of seeds too close to an earlier one)).
     """
     t0 = time.perf_counter()
     fixed = set(pinned or {})
-    seeds = [("seed", seed)] + [(m, mode_seed(model, frames, seed, cfg, m, fixed)) for m in cfg.mode_candidates]
+    free = [t for t in range(len(frames)) if t not in fixed]
+    seeds = [("seed", seed)] + list((tracked or {}).items())
+    seeds += [(m, mode_seed(model, frames, seed, cfg, m, fixed)) for m in cfg.mode_candidates]
+    kept, skipped = [], []
+    for label, s in seeds:
+        if any(_seed_gap(model, s, k, free) < cfg.candidate_gap for _, k in kept):
+            skipped.append(label)
+        else:
+            kept.append((label, s))
     best, costs = None, {}
     tol = 10 * cfg.frame.solver.feasibility
-    if len(seeds) == 1:  # the default: nothing to compare, so no window cost to evaluate
+    if len(kept) == 1:  # nothing to compare, so no window cost to evaluate
         params, report = fit_window(model, frames, seed, cfg, pinned, shape)
-        report.candidate, report.candidates = "seed", {}
+        report.candidate, report.candidates, report.skipped = "seed", {}, skipped
         return params, report
-    for label, s in seeds:
-        params, report = fit_window(model, frames, s, cfg, pinned, shape)
+    screen = cfg.with_(iterations=cfg.candidate_iterations, rounds=1) if cfg.candidate_iterations > 0 else cfg
+    for label, s in kept:
+        params, report = fit_window(model, frames, s, screen, pinned, shape)
         costs[label] = window_cost(model, frames, params, cfg, pinned, shape)
         key = (max(report.max_violation - tol, 0.0), costs[label])
         if best is None or key < best[0]:
             best = (key, label, params, report)
     _, label, params, report = best
+    if screen is not cfg:  # the screened winner goes on from where its short solve stopped
+        params, report = fit_window(model, frames, params, cfg, pinned, shape)
     report.time = time.perf_counter() - t0
-    report.candidate, report.candidates = label, costs
+    report.candidate, report.candidates, report.skipped = label, costs, skipped
     return params, report
+
+
+def track_backward(model: BodyModel, frames: list[FrameData | None], cfg: SequenceConfig,
+                   init: list[BodyParams | None] | None = None) -> list[BodyParams | None]:
+    """Tracking (``track``) from the last frame to the first, started from the last ``init``
+    entry that is not None (else a full fit of the last frame with a detection).  (T,)
+    BodyParams, None where ``frames`` has None."""
+    start = next((p for p in reversed(init) if p is not None), None) if init is not None else None
+    return track(model, frames[::-1], cfg.frame, start=start, iterations=cfg.track_iterations)[::-1]
+
+
+def tracked_seeds(model: BodyModel, frames: list[FrameData | None], cfg: SequenceConfig,
+                  init: list[BodyParams | None] | None, pinned: dict[int, BodyParams],
+                  backward: list[BodyParams | None] | None = None) -> dict[str, list[BodyParams]]:
+    """The tracked candidate seeds of one window (``cfg.track_candidates``; only when the
+    window starts from per-frame fits ``init``, since its seed is tracking otherwise).
+
+    "forward": tracked from the last ``pinned`` frame (else from the first frame's ``init``)
+    through the rest of the window; "backward": the window's slice of ``track_backward`` over
+    the whole sequence (``backward``, (T,) for this window).  Pinned frames keep their values;
+    None entries are interpolated.
+    """
+    out: dict[str, list[BodyParams]] = {}
+    if init is None:
+        return out
+    n_pin = max(pinned) + 1 if pinned else 0
+    if "forward" in cfg.track_candidates:
+        start = pinned[n_pin - 1] if pinned else next((p for p in init if p is not None), None)
+        if start is not None:
+            fwd = track(model, frames[n_pin:], cfg.frame, start=start, iterations=cfg.track_iterations)
+            if any(p is not None for p in fwd):
+                out["forward"] = interpolate_missing([pinned.get(t) for t in range(n_pin)] + fwd)[0]
+    if "backward" in cfg.track_candidates and backward is not None and any(p is not None for p in backward):
+        seq = [pinned.get(t, p) for t, p in enumerate(backward)]
+        out["backward"] = interpolate_missing(seq)[0]
+    return out
 
 
 def seed_window(model: BodyModel, frames: list[FrameData | None], cfg: SequenceConfig,
@@ -676,12 +762,17 @@ def fit_sequence(model: BodyModel, frames: list[FrameData | None], cfg: Sequence
     result: list[BodyParams | None] = [None] * n
     reports, window_of = [], [0] * n
     shape = None
+    backward = None
+    if init is not None and "backward" in cfg.track_candidates:
+        backward = track_backward(model, frames, cfg, init)
     for k, (s, e, keep_s, keep_e) in enumerate(window_plan(n, cfg.window, cfg.overlap)):
         previous = {i - s: result[i] for i in range(s, e) if result[i] is not None}
         n_pin = keep_s - s if cfg.pinned is None else min(cfg.pinned, keep_s - s)
         pinned = {i: previous[i] for i in range(n_pin) if i in previous}
         seed = seed_window(model, frames[s:e], cfg, None if init is None else init[s:e], previous)
-        params, report = fit_window_candidates(model, frames[s:e], seed, cfg, pinned, shape)
+        tracked = tracked_seeds(model, frames[s:e], cfg, None if init is None else init[s:e], pinned,
+                                None if backward is None else backward[s:e])
+        params, report = fit_window_candidates(model, frames[s:e], seed, cfg, pinned, shape, tracked)
         reports.append(((s, e), report))
         shape = params[0].shape.copy()  # one shape for the sequence: the first window's
         for i in range(keep_s, keep_e):
