@@ -54,6 +54,9 @@ def parse_args(argv=None):
                    help="--sequence: Gauss-Newton iterations per window and active-set round")
     p.add_argument("--init-results", type=Path, default=None,
                    help="--sequence: start from these per-frame results (default: tracking)")
+    p.add_argument("--track-candidates", default="forward,backward",
+                   help="--sequence with --init-results: tracked seeds each window is also solved from, "
+                        "comma-separated ('forward', 'backward'; 'none' for the per-frame seed alone)")
     return p.parse_args(argv)
 
 
@@ -78,8 +81,9 @@ def main(argv=None) -> int:
             from prox_drake.fit.run_sequence import fit_recording_sequence
             from prox_drake.fit.sequence import SequenceConfig
 
+            tracks = tuple(t.strip() for t in args.track_candidates.split(",") if t.strip() not in ("", "none"))
             seq_config = SequenceConfig(frame=config, window=args.window, overlap=args.overlap,
-                                        iterations=args.iterations)
+                                        iterations=args.iterations, track_candidates=tracks)
         for rec in recordings:
             if args.sequence:
                 summary = fit_recording_sequence(dataset, rec, model, seq_config, args.out, frames=args.frames,

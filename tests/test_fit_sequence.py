@@ -405,10 +405,14 @@ def test_fit_program_sequence_flag(model, walk, tmp_path):
     out = tmp_path / "out"
     cmd = [sys.executable, str(REPO / "programs" / "fit.py"), "--dataset", str(ds.root), "--recording", rec,
            "--solver", "gn", "--sequence", "--frames", "0:3", "--window", "3", "--iterations", "3",
-           "--init-results", str(init_dir),
+           "--init-results", str(init_dir), "--track-candidates", "none",
            "--out", str(out), "--quiet"]
     run = subprocess.run(cmd, capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
     assert "3 fitted" in run.stdout and all(result_done(out, rec, f) for f in frames[:3])
     again = subprocess.run(cmd, capture_output=True, text=True)
     assert again.returncode == 0 and "3 already done" in again.stdout
+    assert json.loads((out / rec / "config.json").read_text())["sequence"]["track_candidates"] == []
+    bad = subprocess.run(cmd[:-3] + ["--track-candidates", "sideways", "--out", str(tmp_path / "bad"), "--quiet"],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "track_candidates" in bad.stderr and "Traceback" not in bad.stderr
