@@ -295,7 +295,9 @@ def test_tracked_seeds_carry_the_end_of_a_window_back_to_its_start(model, walk):
     bad = [p.copy() for p in walk["init"][:4]]
     for p in bad[:3]:
         p.translation = p.translation + np.array([0.0, -0.3, 0.0])
-    cfg = S.SequenceConfig(frame=walk["cfg"], track_iterations=6)
+    cfg = S.SequenceConfig(frame=walk["cfg"], track_iterations=6, init_sigma=0.0,  # unsmoothed seeds first
+                           track_candidates=("forward", "backward"))
+    assert S.SequenceConfig().track_candidates == ()  # opt-in (benchmarks/RESULTS.md)
     back = S.track_backward(model, data, cfg, bad)
     err = lambda ps: np.linalg.norm(_kp(model, ps) - gt, axis=-1).mean(axis=1)  # noqa: E731
     assert err(bad)[:3].min() > 0.2 and err(back).max() < 0.1
@@ -307,6 +309,10 @@ def test_tracked_seeds_carry_the_end_of_a_window_back_to_its_start(model, walk):
     fwd = S.track(model, data[1:], cfg.frame, start=bad[0], iterations=6)  # from the last pinned frame
     assert all(np.allclose(a.translation, b.translation) and np.allclose(a.pose, b.pose)
                for a, b in zip(fwd, seeds["forward"][1:]))
+    smooth = S.tracked_seeds(model, data, cfg.with_(init_sigma=2.0), bad, pinned, back)  # as the per-frame seed
+    for k in seeds:
+        expect = S.smooth_params(seeds[k], 2.0, fixed={0})
+        assert smooth[k][0] is bad[0] and all(np.allclose(a.pose, b.pose) for a, b in zip(expect, smooth[k]))
     assert S.tracked_seeds(model, data, cfg, None, pinned, back) == {}  # tracking is the seed already
     only = S.tracked_seeds(model, data, cfg.with_(track_candidates=("backward",)), bad, {}, back)
     assert set(only) == {"backward"}
@@ -363,7 +369,8 @@ def test_driver_writes_every_frame_and_resumes(model, walk, tmp_path):
     doc["people"] = []
     path.write_text(json.dumps(doc))
     try:
-        cfg = S.SequenceConfig(frame=walk["cfg"], window=5, overlap=2, iterations=2, rounds=1, track_iterations=3)
+        cfg = S.SequenceConfig(frame=walk["cfg"], window=5, overlap=2, iterations=2, rounds=1, track_iterations=3,
+                               track_candidates=("forward", "backward"))  # the streamed backward pass too
         out = tmp_path / "out"
         calls = []
         s1 = fit_recording_sequence(ds, rec, model, cfg, out, progress=False, init_results=init_dir,

@@ -103,6 +103,19 @@ def test_contact_and_depth_jacobians(setup):
     s, _ = term.residuals(FitState(model, layout, base).at(x0))
     assert np.count_nonzero(s) > 10  # the test exercises valid vertices
     _check_residual_term(term, model, layout, base, x0)
+    # The "all" average: same valid rows over every vertex, the others at the GMoF ceiling.
+    every = T.Contact(sdf, model.vertex_points(ids), T.rest_vertex_normals(model, ids), angle=89.0, max_distance=1.0,
+                      average="all")
+    _check_residual_term(every, model, layout, base, x0)
+    s_all, _ = every.residuals(FitState(model, layout, base).at(x0))
+    valid = s != 0
+    np.testing.assert_allclose(s_all[valid] * np.sqrt(len(ids)), s[valid] * np.sqrt(valid.sum()))
+    np.testing.assert_allclose(s_all[~valid], 1.0 / np.sqrt(len(ids)))
+    assert float(s_all @ s_all) <= 1.0  # touching everything: 0; far from everything: 1
+    far = x0.copy()
+    far[layout.translation_slice] += [0.0, 0.0, 5.0]  # lifted 5 m: nothing valid, the ceiling
+    s_far, _ = every.residuals(FitState(model, layout, base).at(far))
+    assert float(s_far @ s_far) == pytest.approx(1.0) and float(s_far @ s_far) > float(s_all @ s_all)
     bids = np.arange(0, 13000, 11)
     state = FitState(model, layout, base).at(x0)
     v = state.points(model.vertex_points(bids), False)

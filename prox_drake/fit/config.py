@@ -116,6 +116,9 @@ class FitConfig:
             screening (farthest-point sample of the skin).
         screen_distance: only vertices closer than this to the scene get rows (metres).
         contact_parts: PROX contact part names; contact_rho, contact_angle: E_C settings.
+        contact_average: E_C's mean: "valid" (PROX: over the vertices within 10 cm whose
+            normals oppose the scene's) or "all" (over every contact vertex, the others at the
+            GMoF ceiling 1: contact lowers the cost monotonically; see ``terms.Contact``).
         keypoint_sigma: GMoF scale (pixels); ignored_keypoints: OpenPose names with weight 0.
         orientation_flip_threshold: shoulder distance (pixels) below which the 180 deg trial runs.
         depth_rho: E_D GMoF scale (metres); depth_points: subsample of depth points.
@@ -198,6 +201,7 @@ class FitConfig:
     depth_trial_iterations: int = 8
     scene_box: bool = True
     pose_prior_stiffness: tuple[tuple[str, str, float], ...] = STIFF_JOINTS
+    contact_average: str = "valid"
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -209,6 +213,8 @@ class FitConfig:
             raise ValueError(f"pose_prior must be 'anatomical' or 'l2', got {self.pose_prior!r}")
         if self.init_depth not in ("least_foreshortened", "sides"):
             raise ValueError(f"init_depth must be 'least_foreshortened' or 'sides', got {self.init_depth!r}")
+        if self.contact_average not in ("valid", "all"):
+            raise ValueError(f"contact_average must be 'valid' or 'all', got {self.contact_average!r}")
         if self.shape_prior not in ("population", "gaussian"):
             raise ValueError(f"shape_prior must be 'population' or 'gaussian', got {self.shape_prior!r}")
 

@@ -360,7 +360,8 @@ def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: Fi
         sdf = data.scene.sdf
         if config.contact:
             costs.append(T.Contact(sdf, ctx["contact_points"], ctx["contact_normals"], rho=config.contact_rho,
-                                   angle=config.contact_angle, weight=stage.contact_weight))
+                                   angle=config.contact_angle, weight=stage.contact_weight,
+                                   average=config.contact_average))
         if config.penetration != "off":
             pen = T.Penetration(sdf, ctx["pen_points"], tolerance=config.penetration_tolerance)
             if config.penetration == "constraint":

@@ -36,12 +36,12 @@ Within a window, each active-set round rebuilds the terms from the previous roun
 solution, so every frame's L2 pose prior is centred on the mode nearest its current pose
 (``frame.nearest_pose_mode``).
 
-Seeds are candidates (``fit_window_candidates``): a window started from per-frame fits is also
-seeded by tracking (``SequenceConfig.track_candidates``: forward from its last pinned frame,
-backward from the end of the recording, ``tracked_seeds``) and, optionally
-(``SequenceConfig.mode_candidates``), by a start pose (``mode_seed``); seeds are screened by
-a short solve and the one of lowest ``window_cost`` (pose priors at each frame's nearest
-mode) is solved in full.
+Optionally, seeds are candidates (``fit_window_candidates``): a window started from per-frame
+fits is also seeded by tracking (``SequenceConfig.track_candidates``: forward from its last
+pinned frame, backward from the end of the recording, ``tracked_seeds``) and/or by a start
+pose (``SequenceConfig.mode_candidates``, ``mode_seed``); seeds are screened by a short solve
+and the one of lowest ``window_cost`` (pose priors at each frame's nearest mode) is solved in
+full.  Both are off by default (measured, see ``SequenceConfig``).
 
 Frames without a usable detection (``None``) get no keypoint term but keep the priors and the
 scene terms (non-penetration, contact); the temporal terms bridge them, starting from an
@@ -117,7 +117,12 @@ class SequenceConfig:
             Tracking carries a pose the per-frame fit finds only at some frames (a seat reached
             at the end of a sit-down) through the frames where it does not (the descent, whose
             half-seated poses are far from both pose-prior modes); the window keeps the
-            feasible solution of lowest ``window_cost``.
+            feasible solution of lowest ``window_cost``.  Off by default: on the synthetic
+            sit-down it helped once (PJE 135 -> 34 mm from session 3's per-frame fits, full
+            solves) and hurt from session 4's (132 / 211 mm against 102 per frame): the
+            window costs of the seeds' solutions lie within 2-5 % of each other whichever is
+            right, because ``E_C contact`` charges a body near a seat it has not reached yet
+            and not a body far from every surface (benchmarks/RESULTS.md).
         candidate_gap: a candidate seed whose 3D BODY_25 keypoints are within this mean
             distance (m, over the window's free frames) of a seed already listed is not solved.
         candidate_iterations: when several seeds remain, each is first solved for this many
@@ -143,7 +148,7 @@ class SequenceConfig:
     contact_parts: tuple[str, ...] = ("L_Leg", "R_Leg", "gluteus")
     contact_vertices: int = 200
     mode_candidates: tuple[str, ...] = ()
-    track_candidates: tuple[str, ...] = ("forward", "backward")
+    track_candidates: tuple[str, ...] = ()
     candidate_gap: float = 0.03
     candidate_iterations: int = 5
 
@@ -708,7 +713,10 @@ def tracked_seeds(model: BodyModel, frames: list[FrameData | None], cfg: Sequenc
     "forward": tracked from the last ``pinned`` frame (else from the first frame's ``init``)
     through the rest of the window; "backward": the window's slice of ``track_backward`` over
     the whole sequence (``backward``, (T,) for this window).  Pinned frames keep their values;
-    None entries are interpolated.
+    None entries are interpolated; the rest is Gaussian-smoothed in time (``cfg.init_sigma``)
+    as the per-frame seed is: tracked frames jitter too (measured on the synthetic sit-down's
+    first window, smoothing lowers the backward seed's window cost from 1.46M, almost all
+    ``smooth keypoints``, to 19k, below the per-frame seed's 56k).
     """
     out: dict[str, list[BodyParams]] = {}
     if init is None:
@@ -723,7 +731,7 @@ def tracked_seeds(model: BodyModel, frames: list[FrameData | None], cfg: Sequenc
     if "backward" in cfg.track_candidates and backward is not None and any(p is not None for p in backward):
         seq = [pinned.get(t, p) for t, p in enumerate(backward)]
         out["backward"] = interpolate_missing(seq)[0]
-    return out
+    return {k: smooth_params(v, cfg.init_sigma, fixed=set(pinned)) for k, v in out.items()}
 
 
 def seed_window(model: BodyModel, frames: list[FrameData | None], cfg: SequenceConfig,

@@ -293,6 +293,7 @@ class Contact(Term):
     angle: float = 45.0
     max_distance: float = 0.10
     weight: float = 1.0
+    average: str = "valid"
     name: str = "E_C contact"
 
     def residuals(self, state: FitState):
@@ -301,12 +302,16 @@ class Contact(Term):
         n_scene = grad / np.maximum(np.linalg.norm(grad, axis=1, keepdims=True), 1e-9)
         n_body = np.einsum("nab,nb->na", state.slot_rotations(self.points), self.rest_normals)
         valid = (np.sum(n_body * n_scene, axis=1) <= -np.cos(np.radians(self.angle))) & (np.abs(d) < self.max_distance)
-        count = max(int(valid.sum()), 1)
+        # "valid": PROX's mean over the valid vertices; "all": the mean over every contact
+        # vertex, an invalid one counted at the GMoF's ceiling 1 (a constant residual), so a
+        # body near a surface it has not reached costs less than one far from everything.
+        count = max(int(valid.sum()), 1) if self.average == "valid" else len(d)
         q = d * d + self.rho**2
         s = d / np.sqrt(q) / np.sqrt(count)
         ds = self.rho**2 / q**1.5 / np.sqrt(count)
         J = np.einsum("na,nax->nx", grad, Jv) * ds[:, None]
-        return np.where(valid, s, 0.0), np.where(valid[:, None], J, 0.0)
+        far = 0.0 if self.average == "valid" else 1.0 / np.sqrt(count)
+        return np.where(valid, s, far), np.where(valid[:, None], J, 0.0)
 
 
 def rest_vertex_normals(model, ids: np.ndarray) -> np.ndarray:
