@@ -284,6 +284,10 @@ class Contact(Term):
     Attributes:
         sdf: SDFGrid; points: PointSet of contact vertices; rest_normals: (N, 3) outward
         normals of those vertices on the rest mesh (carried by their dominant joint).
+        average: "valid" (the mean above) or "all": ``mean over all N`` with every invalid
+            vertex at the GMoF ceiling 1, so the cost falls monotonically as vertices reach
+            contact (PROX's form scores a body with only its soles on the floor ~0 and one a
+            few cm above a seat much higher; benchmarks/RESULTS.md, sequence section).
     """
 
     sdf: object
