@@ -60,6 +60,8 @@ ROWS = {
     "population shape prior (prox)": ("prox", {"shape_prior": "population"}, {}),
     "pose prior x2 in the last two stages": ("rgb", {}, {"by_stage": {"body fine": {"pose_prior": 100.0},
                                                                         "scene": {"pose_prior": 60.0}}}),
+    "pose prior x2 in the last two stages (prox)": ("prox", {}, {"by_stage": {"body fine": {"pose_prior": 100.0},
+                                                                               "scene": {"pose_prior": 60.0}}}),
 }
 
 
