@@ -21,7 +21,7 @@ from prox_drake.camera import Camera
 from prox_drake.errors import NoPersonError
 from prox_drake.fit import terms as T
 from prox_drake.fit.config import FitConfig, Stage
-from prox_drake.fit.gn import solve_gauss_newton
+from prox_drake.fit.gn import MERIT_WEIGHT, solve_gauss_newton
 from prox_drake.fit.blocks import frame_blocks
 from prox_drake.fit.lbfgs import solve_lbfgs, total_cost
 from prox_drake.fit.limb_trial import ARM_CHAIN, limb_depth_trial
@@ -511,13 +511,13 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
             candidates = scene_depth_search(model, params, data, config, ctx, k=config.depth_candidates)
             if len(candidates) > 1:
                 # Depth trial: a short solve of this stage from each candidate depth; the
-                # cheapest (cost + price of any remaining violation) goes on.
+                # cheapest by Gauss-Newton's merit (cost + price of any remaining violation) goes on.
                 short = replace(stage, name=f"{stage.name} depth trial", gn_iterations=config.depth_trial_iterations,
                                 max_iterations=config.depth_trial_iterations)
                 tried = []
                 for i, cand in enumerate(candidates):
                     p, rep = _run_stage(model, cand, short, data, config, ctx, max_rounds=1)
-                    tried.append((sum(rep.cost_terms.values()) + 1e5 * rep.max_violation, i, p, rep))
+                    tried.append((sum(rep.cost_terms.values()) + MERIT_WEIGHT * rep.max_violation, i, p, rep))
                 _, i, params, rep = min(tried, key=lambda t: t[:2])
                 rep.status = f"{rep.status}; depth candidate {i + 1} of {len(candidates)} kept"
                 reports.append((short.name, rep))

@@ -45,6 +45,7 @@ from prox_drake.fit.program import SolveReport
 
 STALL_WINDOW, STALL_TOLERANCE = 5, 1e-3  # "stalled": the merit fell < 0.1 % over 5 accepted steps
 DENSE_LIMIT = 400  # up to this many variables the step QP gets one dense Hessian
+MERIT_WEIGHT = 1e5  # price of constraint violation in the merit function (cost + weight * violation)
 
 
 def _eval_costs(blocks, x, with_jacobian=True):
@@ -73,8 +74,8 @@ def _eval_constraints(blocks, x, with_jacobian=True):
 
 
 def solve_blocks(cost_blocks, con_blocks, lb, ub, x0, damping_groups=None, max_iterations: int = 30,
-                 ftol: float = 1e-4, xtol: float = 1e-6, feasibility: float = 1e-4, merit_weight: float = 1e5,
-                 elastic_weight: float = 1e5, callback=None) -> SolveReport:
+                 ftol: float = 1e-4, xtol: float = 1e-6, feasibility: float = 1e-4,
+                 merit_weight: float = MERIT_WEIGHT, elastic_weight: float = 1e5, callback=None) -> SolveReport:
     """Gauss-Newton SQP over blocks (see module docstring).
 
     Args:
@@ -221,7 +222,7 @@ def _dense_step(H, q, cons, dlo, dhi, n, elastic_weight, warm=None):
 
 def solve_gauss_newton(state, costs, constraints, lb, ub, linear, x0, max_iterations: int = 30,
                        ftol: float = 1e-4, xtol: float = 1e-6, feasibility: float = 1e-4,
-                       merit_weight: float = 1e5) -> SolveReport:
+                       merit_weight: float = MERIT_WEIGHT) -> SolveReport:
     """One frame: its terms as blocks over the frame's own layout vector."""
     cost_blocks, con_blocks = frame_blocks(state, costs, constraints, linear)
     return solve_blocks(cost_blocks, con_blocks, lb, ub, x0, max_iterations=max_iterations, ftol=ftol, xtol=xtol,
