@@ -120,7 +120,7 @@ class SequenceConfig:
             feasible solution of lowest ``window_cost``.  Off by default: on the synthetic
             sit-down it helped once (PJE 135 -> 34 mm from session 3's per-frame fits, full
             solves) and hurt from session 4's (132 / 211 mm against 102 per frame): the
-            window costs of the seeds' solutions lie within 2-5 % of each other whichever is
+            window costs of the seeds' solutions lie within 2-10 % of each other whichever is
             right, because ``E_C contact`` charges a body near a seat it has not reached yet
             and not a body far from every surface (benchmarks/RESULTS.md).
         candidate_gap: a candidate seed whose 3D BODY_25 keypoints are within this mean
@@ -639,13 +639,14 @@ def mode_seed(model: BodyModel, frames: list[FrameData | None], seed: list[BodyP
     return smooth_params(out, cfg.init_sigma, fixed=set(fixed))
 
 
-def _seed_gap(model: BodyModel, a: list[BodyParams], b: list[BodyParams], free: list[int]) -> float:
-    """Mean distance (m) between two seeds' 3D BODY_25 keypoints over the frames ``free``."""
-    if not free:
-        return 0.0
-    ka = np.stack([model.forward(a[t], vertex_ids=[0]).keypoints for t in free])
-    kb = np.stack([model.forward(b[t], vertex_ids=[0]).keypoints for t in free])
-    return float(np.linalg.norm(ka - kb, axis=-1).mean())
+def _seed_keypoints(model: BodyModel, seed: list[BodyParams], free: list[int]) -> np.ndarray:
+    """(len(free), 25, 3) 3D BODY_25 keypoints of a seed's frames ``free`` (m, W)."""
+    return np.stack([model.forward(seed[t], vertex_ids=[0]).keypoints for t in free]) if free else np.zeros((0, 25, 3))
+
+
+def _seed_gap(ka: np.ndarray, kb: np.ndarray) -> float:
+    """Mean distance (m) between two seeds' keypoints (``_seed_keypoints``); 0 without free frames."""
+    return float(np.linalg.norm(ka - kb, axis=-1).mean()) if len(ka) else 0.0
 
 
 def fit_window_candidates(model: BodyModel, frames: list[FrameData | None], seed: list[BodyParams],
@@ -668,12 +669,14 @@ def fit_window_candidates(model: BodyModel, frames: list[FrameData | None], seed
     free = [t for t in range(len(frames)) if t not in fixed]
     seeds = [("seed", seed)] + list((tracked or {}).items())
     seeds += [(m, mode_seed(model, frames, seed, cfg, m, fixed)) for m in cfg.mode_candidates]
-    kept, skipped = [], []
+    kept, skipped, kept_kp = [], [], []  # a seed's keypoints are computed once, compared with each kept one
     for label, s in seeds:
-        if any(_seed_gap(model, s, k, free) < cfg.candidate_gap for _, k in kept):
+        kp = _seed_keypoints(model, s, free)
+        if any(_seed_gap(kp, k) < cfg.candidate_gap for k in kept_kp):
             skipped.append(label)
         else:
             kept.append((label, s))
+            kept_kp.append(kp)
     best, costs = None, {}
     tol = 10 * cfg.frame.solver.feasibility
     if len(kept) == 1:  # nothing to compare, so no window cost to evaluate
