@@ -54,9 +54,9 @@ def parse_args(argv=None):
                    help="--sequence: Gauss-Newton iterations per window and active-set round")
     p.add_argument("--init-results", type=Path, default=None,
                    help="--sequence: start from these per-frame results (default: tracking)")
-    p.add_argument("--track-candidates", default="none",
+    p.add_argument("--track-candidates", default="forward,backward",
                    help="--sequence with --init-results: tracked seeds each window is also solved from, "
-                        "comma-separated ('forward', 'backward'; default 'none': the per-frame seed alone)")
+                        "comma-separated ('forward', 'backward'; 'none': the per-frame seed alone; default: both)")
     return p.parse_args(argv)
 
 

@@ -13,6 +13,7 @@ import pytest
 
 from prox_drake.body import load_body_model
 from prox_drake.fit import sequence as S
+from prox_drake.fit import terms as T
 from prox_drake.fit.config import FitConfig, SolverConfig
 from prox_drake.fit.hessian import row_blocks
 from prox_drake.fit.state import FitState
@@ -216,7 +217,7 @@ def _jitter(K):
 def test_window_fit_recovers_the_walk_and_bridges_a_missing_frame(model, walk):
     data = list(walk["data"][:6])
     data[3] = None  # no detection
-    cfg = S.SequenceConfig(frame=walk["cfg"], window=6, iterations=5, rounds=2)
+    cfg = S.SequenceConfig(frame=walk["cfg"], window=6, iterations=5, rounds=2, track_candidates=())
     fit = S.fit_sequence(model, data, cfg, init=walk["init"][:6])
     assert fit.missing == [3] and len(fit.params) == 6 and all(p is not None for p in fit.params)
     gt, k0, k1 = walk["gt_kp"][:6], _kp(model, walk["init"][:6]), _kp(model, fit.params)
@@ -230,6 +231,20 @@ def test_window_fit_recovers_the_walk_and_bridges_a_missing_frame(model, walk):
         assert sdf.query(model.forward(p, vertex_ids=model.surface_ids).vertices).min() > -0.01
     shapes = np.stack([p.shape for p in fit.params])
     assert np.allclose(shapes, shapes[0])  # one shape
+
+
+def test_window_contact_band_is_the_sequence_setting(model, walk):
+    # The window program's E_C counts vertices within SequenceConfig.contact_max_distance (the
+    # per-frame fit's FitConfig.contact_max_distance when None); tracking keeps the frame's.
+    data, init = walk["data"][:3], walk["init"][:3]
+
+    def bands(cfg):
+        return {b.term.max_distance for b in S.window_problem(model, data, init, cfg).cost_blocks
+                if isinstance(getattr(b, "term", None), T.Contact)}
+
+    assert bands(S.SequenceConfig(frame=walk["cfg"])) == {0.03}
+    assert bands(S.SequenceConfig(frame=walk["cfg"], contact_max_distance=None)) == {walk["cfg"].contact_max_distance}
+    assert bands(S.SequenceConfig(frame=walk["cfg"], contact_max_distance=0.2)) == {0.2}
 
 
 def test_window_cost_centres_each_prior_on_the_nearest_mode(model, walk):
@@ -297,7 +312,7 @@ def test_tracked_seeds_carry_the_end_of_a_window_back_to_its_start(model, walk):
         p.translation = p.translation + np.array([0.0, -0.3, 0.0])
     cfg = S.SequenceConfig(frame=walk["cfg"], track_iterations=6, init_sigma=0.0,  # unsmoothed seeds first
                            track_candidates=("forward", "backward"))
-    assert S.SequenceConfig().track_candidates == ()  # opt-in (benchmarks/RESULTS.md)
+    assert S.SequenceConfig().track_candidates == ("forward", "backward")  # the default (benchmarks/RESULTS.md)
     back = S.track_backward(model, data, cfg, bad)
     err = lambda ps: np.linalg.norm(_kp(model, ps) - gt, axis=-1).mean(axis=1)  # noqa: E731
     assert err(bad)[:3].min() > 0.2 and err(back).max() < 0.1

@@ -116,6 +116,13 @@ def test_contact_and_depth_jacobians(setup):
     far[layout.translation_slice] += [0.0, 0.0, 5.0]  # lifted 5 m: nothing valid, the ceiling
     s_far, _ = every.residuals(FitState(model, layout, base).at(far))
     assert float(s_far @ s_far) == pytest.approx(1.0) and float(s_far @ s_far) > float(s_all @ s_all)
+    # max_distance: a vertex farther from the scene than it is not valid (not charged).
+    d = np.abs(sdf.query(FitState(model, layout, base).at(x0).points(model.vertex_points(ids), False)))
+    cut = float(np.median(d[valid]))
+    near = T.Contact(sdf, model.vertex_points(ids), T.rest_vertex_normals(model, ids), angle=89.0, max_distance=cut)
+    s_near, _ = near.residuals(FitState(model, layout, base).at(x0))
+    np.testing.assert_array_equal(s_near != 0, valid & (d < cut))
+    _check_residual_term(near, model, layout, base, x0)
     bids = np.arange(0, 13000, 11)
     state = FitState(model, layout, base).at(x0)
     v = state.points(model.vertex_points(bids), False)

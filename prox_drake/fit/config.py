@@ -116,9 +116,13 @@ class FitConfig:
             screening (farthest-point sample of the skin).
         screen_distance: only vertices closer than this to the scene get rows (metres).
         contact_parts: PROX contact part names; contact_rho, contact_angle: E_C settings.
-        contact_average: E_C's mean: "valid" (PROX: over the vertices within 10 cm whose
-            normals oppose the scene's) or "all" (over every contact vertex, the others at the
-            GMoF ceiling 1: contact lowers the cost monotonically; see ``terms.Contact``).
+        contact_average: E_C's mean: "valid" (PROX: over the vertices within
+            ``contact_max_distance`` whose normals oppose the scene's) or "all" (over every
+            contact vertex, the others at the GMoF ceiling 1: contact lowers the cost
+            monotonically; see ``terms.Contact``).
+        contact_max_distance: E_C's band (m): farther contact vertices are not valid.  PROX
+            has no band (every oriented vertex counts); 10 cm keeps the mean to the surfaces
+            the body is at (sequence windows use 3 cm: ``SequenceConfig``).
         keypoint_sigma: GMoF scale (pixels); ignored_keypoints: OpenPose names with weight 0.
         orientation_flip_threshold: shoulder distance (pixels) below which the 180 deg trial runs.
         depth_rho: E_D GMoF scale (metres); depth_points: subsample of depth points.
@@ -202,6 +206,7 @@ class FitConfig:
     scene_box: bool = True
     pose_prior_stiffness: tuple[tuple[str, str, float], ...] = STIFF_JOINTS
     contact_average: str = "valid"
+    contact_max_distance: float = 0.10
 
     def __post_init__(self):
         if self.mode not in MODES:

@@ -361,7 +361,7 @@ def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: Fi
         if config.contact:
             costs.append(T.Contact(sdf, ctx["contact_points"], ctx["contact_normals"], rho=config.contact_rho,
                                    angle=config.contact_angle, weight=stage.contact_weight,
-                                   average=config.contact_average))
+                                   average=config.contact_average, max_distance=config.contact_max_distance))
         if config.penetration != "off":
             pen = T.Penetration(sdf, ctx["pen_points"], tolerance=config.penetration_tolerance)
             if config.penetration == "constraint":

@@ -36,12 +36,15 @@ Within a window, each active-set round rebuilds the terms from the previous roun
 solution, so every frame's L2 pose prior is centred on the mode nearest its current pose
 (``frame.nearest_pose_mode``).
 
-Optionally, seeds are candidates (``fit_window_candidates``): a window started from per-frame
+Seeds are candidates (``fit_window_candidates``): a window started from per-frame
 fits is also seeded by tracking (``SequenceConfig.track_candidates``: forward from its last
 pinned frame, backward from the end of the recording, ``tracked_seeds``) and/or by a start
-pose (``SequenceConfig.mode_candidates``, ``mode_seed``); seeds are screened by a short solve
-and the one of lowest ``window_cost`` (pose priors at each frame's nearest mode) is solved in
-full.  Both are off by default (measured, see ``SequenceConfig``).
+pose (``SequenceConfig.mode_candidates``, ``mode_seed``); each seed is solved (optionally
+screened by a short solve first) and the solution of lowest ``window_cost`` (pose priors at
+each frame's nearest mode) is kept.  Tracked seeds are on by default, mode seeds off (both
+measured, see ``SequenceConfig``).  The window program's E_C uses a narrower band than the
+per-frame fit (``SequenceConfig.contact_max_distance``): in motion, a body approaching a
+surface should not be charged for it.
 
 Frames without a usable detection (``None``) get no keypoint term but keep the priors and the
 scene terms (non-penetration, contact); the temporal terms bridge them, starting from an
@@ -117,17 +120,28 @@ class SequenceConfig:
             Tracking carries a pose the per-frame fit finds only at some frames (a seat reached
             at the end of a sit-down) through the frames where it does not (the descent, whose
             half-seated poses are far from both pose-prior modes); the window keeps the
-            feasible solution of lowest ``window_cost``.  Off by default: on the synthetic
-            sit-down it helped once (PJE 135 -> 34 mm from session 3's per-frame fits, full
-            solves) and hurt from session 4's (132 / 211 mm against 102 per frame): the
-            window costs of the seeds' solutions lie within 2-10 % of each other whichever is
-            right, because ``E_C contact`` charges a body near a seat it has not reached yet
-            and not a body far from every surface (benchmarks/RESULTS.md).
+            feasible solution of lowest ``window_cost``.  Both by default, with full solves
+            (``candidate_iterations`` 0) and the window's contact band at
+            ``contact_max_distance``: measured on the synthetic sit-down (benchmarks/RESULTS.md),
+            the window 20:50 then keeps the backward seed (cost 30.9k vs 34.2k from the
+            per-frame seed) and the recording's PJE falls from 134 to 68 mm; with a 5-iteration
+            screen or the frame's 10 cm band the wrong seed won.  About 2.5x the time of the
+            per-frame seed alone (3.1 -> 8.6 s per frame there; ``()``: that seed alone).
         candidate_gap: a candidate seed whose 3D BODY_25 keypoints are within this mean
             distance (m, over the window's free frames) of a seed already listed is not solved.
         candidate_iterations: when several seeds remain, each is first solved for this many
             Gauss-Newton iterations in one active-set round and scored by ``window_cost``; only
-            the best goes on to the full solve (0: every seed gets the full solve).
+            the best goes on to the full solve (0, the default: every seed gets the full solve;
+            the 5-iteration screen measured picks the wrong seed on the sit-down).
+        contact_max_distance: E_C's band (m) in the window program (None: the frame's
+            ``FitConfig.contact_max_distance``, 10 cm).  E_C is PROX's mean over the valid
+            vertices, so a vertex entering the band is charged while one outside it is not:
+            a body lowering onto a seat, its gluteus hovering 3-12 cm above the cushion for a
+            second, pays, and the fit escapes by keeping the body standing in front of the
+            chair.  At 3 cm that barrier shrinks to the last centimetres while soles and seats
+            in contact still count (window 20:50 of the synthetic sit-down: the truth-like
+            solution's cost lead over the standing one grows from 4.4k to 7.0k).
+            Tracking keeps the frame's band (it is per-frame fitting).
     """
 
     frame: FitConfig = field(default_factory=FitConfig)
@@ -148,9 +162,10 @@ class SequenceConfig:
     contact_parts: tuple[str, ...] = ("L_Leg", "R_Leg", "gluteus")
     contact_vertices: int = 200
     mode_candidates: tuple[str, ...] = ()
-    track_candidates: tuple[str, ...] = ()
+    track_candidates: tuple[str, ...] = ("forward", "backward")
     candidate_gap: float = 0.03
-    candidate_iterations: int = 5
+    candidate_iterations: int = 0
+    contact_max_distance: float | None = 0.03
 
     def __post_init__(self):
         unknown = set(self.track_candidates) - {"forward", "backward"}
@@ -479,7 +494,7 @@ def window_problem(model: BodyModel, frames: list[FrameData | None], init: list[
         extra: frame index -> vertex ids found penetrating in an earlier round (rows added).
         x0: start vector (default: packed ``init``).
     """
-    fc = cfg.frame
+    fc = cfg.frame if cfg.contact_max_distance is None else cfg.frame.with_(contact_max_distance=cfg.contact_max_distance)
     T_ = len(frames)
     win = _Window(model, T_, model.n_shape)
     stage = fc.stages[-1]
