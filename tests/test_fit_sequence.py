@@ -235,7 +235,7 @@ def test_window_fit_recovers_the_walk_and_bridges_a_missing_frame(model, walk):
 
 def test_window_contact_band_is_the_sequence_setting(model, walk):
     # The window program's E_C counts vertices within SequenceConfig.contact_max_distance (the
-    # per-frame fit's FitConfig.contact_max_distance when None); tracking keeps the frame's.
+    # per-frame fit's FitConfig.contact_max_distance when None).
     data, init = walk["data"][:3], walk["init"][:3]
 
     def bands(cfg):

@@ -125,7 +125,7 @@ class SequenceConfig:
             ``contact_max_distance``: measured on the synthetic sit-down (benchmarks/RESULTS.md),
             the window 20:50 then keeps the backward seed (cost 30.9k vs 34.2k from the
             per-frame seed) and the recording's PJE falls from 134 to 68 mm; with a 5-iteration
-            screen or the frame's 10 cm band the wrong seed won.  About 2.5x the time of the
+            screen or the frame's 10 cm band the wrong seed won.  About 2.8x the time of the
             per-frame seed alone (3.1 -> 8.6 s per frame there; ``()``: that seed alone).
         candidate_gap: a candidate seed whose 3D BODY_25 keypoints are within this mean
             distance (m, over the window's free frames) of a seed already listed is not solved.
@@ -494,7 +494,9 @@ def window_problem(model: BodyModel, frames: list[FrameData | None], init: list[
         extra: frame index -> vertex ids found penetrating in an earlier round (rows added).
         x0: start vector (default: packed ``init``).
     """
-    fc = cfg.frame if cfg.contact_max_distance is None else cfg.frame.with_(contact_max_distance=cfg.contact_max_distance)
+    fc = cfg.frame
+    if cfg.contact_max_distance is not None:  # the window's E_C band (tracking keeps the frame's)
+        fc = fc.with_(contact_max_distance=cfg.contact_max_distance)
     T_ = len(frames)
     win = _Window(model, T_, model.n_shape)
     stage = fc.stages[-1]
