@@ -375,6 +375,13 @@ def interpolate_missing(params: list[BodyParams | None]) -> tuple[list[BodyParam
     return out, missing
 
 
+def _keypoints_3d(model: BodyModel, params: list[BodyParams], frames: list[int]) -> np.ndarray:
+    """(len(frames), 25, 3) 3D BODY_25 keypoints of ``params[t]`` for t in ``frames`` (m, W)."""
+    if not frames:
+        return np.zeros((0, 25, 3))
+    return np.stack([model.forward(params[t], vertex_ids=[0]).keypoints for t in frames])
+
+
 def consistent_init(model: BodyModel, params: list[BodyParams | None], jump: float = 0.15,
                     min_run: int = 5) -> list[BodyParams | None]:
     """Drop per-frame starts that are inconsistent in time (orientation flips, depth jumps).
@@ -388,7 +395,7 @@ def consistent_init(model: BodyModel, params: list[BodyParams | None], jump: flo
     have = [i for i, p in enumerate(params) if p is not None]
     if len(have) < 2:
         return list(params)
-    K = np.stack([model.forward(params[i], vertex_ids=[0]).keypoints for i in have])
+    K = _keypoints_3d(model, params, have)
     step = np.linalg.norm(K[1:] - K[:-1], axis=-1).mean(axis=1)
     runs, cur = [], [have[0]]
     for k in range(1, len(have)):
@@ -656,13 +663,8 @@ def mode_seed(model: BodyModel, frames: list[FrameData | None], seed: list[BodyP
     return smooth_params(out, cfg.init_sigma, fixed=set(fixed))
 
 
-def _seed_keypoints(model: BodyModel, seed: list[BodyParams], free: list[int]) -> np.ndarray:
-    """(len(free), 25, 3) 3D BODY_25 keypoints of a seed's frames ``free`` (m, W)."""
-    return np.stack([model.forward(seed[t], vertex_ids=[0]).keypoints for t in free]) if free else np.zeros((0, 25, 3))
-
-
 def _seed_gap(ka: np.ndarray, kb: np.ndarray) -> float:
-    """Mean distance (m) between two seeds' keypoints (``_seed_keypoints``); 0 without free frames."""
+    """Mean distance (m) between two seeds' keypoints (``_keypoints_3d``); 0 without free frames."""
     return float(np.linalg.norm(ka - kb, axis=-1).mean()) if len(ka) else 0.0
 
 
@@ -688,7 +690,7 @@ def fit_window_candidates(model: BodyModel, frames: list[FrameData | None], seed
     seeds += [(m, mode_seed(model, frames, seed, cfg, m, fixed)) for m in cfg.mode_candidates]
     kept, skipped, kept_kp = [], [], []  # a seed's keypoints are computed once, compared with each kept one
     for label, s in seeds:
-        kp = _seed_keypoints(model, s, free)
+        kp = _keypoints_3d(model, s, free)
         if any(_seed_gap(kp, k) < cfg.candidate_gap for k in kept_kp):
             skipped.append(label)
         else:
