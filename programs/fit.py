@@ -13,7 +13,14 @@ Examples:
 
 Results go to OUT/<recording>/results/<frame>/000.npz (+ meshes/<frame>/000.ply) with the run
 configuration in OUT/<recording>/config.json; frames already written are skipped unless
---overwrite.  A bad frame is reported and skipped.
+--overwrite.  A bad frame is reported and skipped.  A rerun into a folder whose results were
+fitted with a different configuration is refused unless --overwrite.
+
+--config FILE.yaml (or .json) gives options (top-level keys: dataset, recording, mode, frames, ...)
+and the full per-frame / sequence settings (sections fit: FitConfig, sequence: SequenceConfig);
+command-line flags override it.  Presets per mode are in configs/; a run's config.json replays it:
+    python programs/fit.py --config configs/proxd.yaml --dataset DIR --recording REC --out OUT
+    python programs/fit.py --config OUT/REC/config.json --out OUT2
 """
 
 from __future__ import annotations
@@ -22,8 +29,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from prox_drake.cli_config import parse_args as parse_with_config
+from prox_drake.cli_config import section
 from prox_drake.errors import InputError
-from prox_drake.fit.config import SOLVERS
+from prox_drake.fit.config import SOLVERS, FitConfig
 
 
 def parse_args(argv=None):
@@ -57,13 +66,13 @@ def parse_args(argv=None):
     p.add_argument("--track-candidates", default="forward,backward",
                    help="--sequence with --init-results: tracked seeds each window is also solved from, "
                         "comma-separated ('forward', 'backward'; 'none': the per-frame seed alone; default: both)")
-    return p.parse_args(argv)
+    return parse_with_config(p, argv, sections={"fit": FitConfig, "sequence": "prox_drake.fit.sequence:SequenceConfig"},
+                             aliases={"model": "body"})
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
     from prox_drake.body import load_body_model
-    from prox_drake.fit.config import FitConfig, SolverConfig
     from prox_drake.fit.run import fit_recording
     from prox_drake.io import ProxDataset
 
@@ -74,16 +83,19 @@ def main(argv=None) -> int:
         if unknown:
             raise InputError(args.dataset, f"no recording named {', '.join(unknown)}")
         model = load_body_model(args.body, model_path=args.model_path)
-        config = FitConfig(mode=args.mode, solver=SolverConfig(name=args.solver), penetration=args.penetration,
-                           self_penetration=args.self_penetration)
+        config = section(args, "fit", FitConfig, {"mode": "mode", "solver.name": "solver",
+                                                  "penetration": "penetration", "self_penetration": "self_penetration"})
         failed = 0
         if args.sequence:
             from prox_drake.fit.run_sequence import fit_recording_sequence
             from prox_drake.fit.sequence import SequenceConfig
 
-            tracks = tuple(t.strip() for t in args.track_candidates.split(",") if t.strip() not in ("", "none"))
-            seq_config = SequenceConfig(frame=config, window=args.window, overlap=args.overlap,
-                                        iterations=args.iterations, track_candidates=tracks)
+            def tracks(text):
+                return tuple(t.strip() for t in text.split(",") if t.strip() not in ("", "none"))
+
+            seq_config = section(args, "sequence", SequenceConfig, {
+                "window": "window", "overlap": "overlap", "iterations": "iterations",
+                "track_candidates": ("track_candidates", tracks)}, frame=config)
         for rec in recordings:
             if args.sequence:
                 summary = fit_recording_sequence(dataset, rec, model, seq_config, args.out, frames=args.frames,

@@ -16,10 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from prox_drake.body import BodyModel
+from prox_drake.config_io import claim_run_config, run_config
 from prox_drake.errors import InputError
 from prox_drake.fit.config import FitConfig
 from prox_drake.fit.frame import FrameData, FrameFit, fit_frame
-from prox_drake.io import FrameResult, ProxDataset, result_done, write_frame_result, write_run_config
+from prox_drake.io import FrameResult, ProxDataset, result_done, write_frame_result
 
 
 @dataclass
@@ -89,12 +90,18 @@ def to_result(model: BodyModel, fit: FrameFit) -> FrameResult:
 
 def fit_recording(dataset: ProxDataset, rec: str, model: BodyModel, config: FitConfig, out: str | Path,
                   frames: str | None = None, overwrite: bool = False, progress: bool = True) -> RecordingSummary:
-    """Fit the frames of one recording and write the results (see module docstring)."""
+    """Fit the frames of one recording and write the results (see module docstring).
+
+    The run record ``<out>/<rec>/config.json`` (``config_io.run_config``) is written first; a
+    folder holding results of a differently configured run is refused (``InputError``) unless
+    ``overwrite``.
+    """
     from tqdm import tqdm
 
     summary = RecordingSummary(rec)
     all_frames = select_frames(dataset.frames(rec), frames)
-    write_run_config(out, rec, {"fit": config.to_dict(), "model": model.name, "dataset": str(dataset.root)})
+    claim_run_config(out, rec, run_config(dataset, rec, model.name, config, model_path=getattr(model, "path", None),
+                                          frames=frames), overwrite)  # refuses another run's folder
     todo = []
     for f in all_frames:
         (summary.done_before if (not overwrite and result_done(out, rec, f)) else todo).append(f)

@@ -3,9 +3,10 @@
 Same outputs as the per-frame driver (``run.py``): one result per frame in PROX's layout
 (``<out>/<rec>/results/<frame>/000.npz`` + mesh, written atomically through
 ``io.write_frame_result``) and the run's configuration (``config.json``, the
-``SequenceConfig``).  Every selected frame gets a result, frames without a usable detection
-included: they are bridged by the temporal terms and flagged ``meta_bridged`` (with the
-reason in ``meta_bridge_reason``).
+``SequenceConfig``; ``config_io.run_config``: a rerun into a folder of a differently configured
+run is refused unless ``overwrite``).  Every selected frame gets a result, frames without a
+usable detection included: they are bridged by the temporal terms and flagged ``meta_bridged``
+(with the reason in ``meta_bridge_reason``).
 
 Windows follow ``sequence.window_plan``; each frame is written by exactly one window.  Resume:
 a window whose kept frames all have results is skipped; the next window then reads its pinned
@@ -26,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from prox_drake.body import BodyModel, BodyParams
+from prox_drake.config_io import claim_run_config, run_config
 from prox_drake.errors import InputError
 from prox_drake.fit.frame import FrameData
 from prox_drake.fit.run import RecordingSummary, frame_data, load_scene_for, select_frames
@@ -37,7 +39,7 @@ from prox_drake.fit.sequence import (
     tracked_seeds,
     window_plan,
 )
-from prox_drake.io import FrameResult, ProxDataset, read_frame_result, result_done, write_frame_result, write_run_config
+from prox_drake.io import FrameResult, ProxDataset, read_frame_result, result_done, write_frame_result
 
 
 @dataclass
@@ -138,8 +140,9 @@ def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, con
 
     summary = SequenceSummary(rec)
     names = select_frames(dataset.frames(rec), frames)
-    write_run_config(out, rec, {"sequence": config.to_dict(), "fit": config.frame.to_dict(), "model": model.name,
-                                "dataset": str(dataset.root), "init": str(init_results) if init_results else "track"})
+    claim_run_config(out, rec, run_config(dataset, rec, model.name, config.frame, model_path=getattr(model, "path", None),
+                                          frames=frames, sequence=config, init_results=init_results),
+                     overwrite, free=())  # the frame selection is the sequence: part of the run
     plan = window_plan(len(names), config.window, config.overlap)
     todo = []
     for s, e, ks, ke in plan:
