@@ -25,6 +25,7 @@ import sys
 import time
 from pathlib import Path
 
+from prox_drake.cli_config import parse_args
 from prox_drake.paths import atomic_write_json
 
 
@@ -36,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=4, help="frames in the synthetic recording (default 4)")
     parser.add_argument("--seed", type=int, default=5)
     parser.add_argument("--solver", default="gn", help="fit solver (default gn)")
-    args = parser.parse_args(argv)
+    args = parse_args(parser, argv)  # with --config FILE
 
     from prox_drake.body import load_body_model
     from prox_drake.eval.evaluation import evaluate, markdown_table

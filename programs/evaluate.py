@@ -20,6 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout
 
+from prox_drake.cli_config import parse_args  # noqa: E402
 from prox_drake.errors import InputError  # noqa: E402
 from prox_drake.eval.evaluation import evaluate, markdown_table  # noqa: E402
 from prox_drake.paths import atomic_write_json  # noqa: E402
@@ -35,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", required=True, type=Path, help="output report JSON")
     parser.add_argument("--no-scene", action="store_true", help="skip SDF-based metrics (penetration, contact)")
     parser.add_argument("--fps", type=float, default=30.0, help="frame rate of the recordings (default 30)")
-    args = parser.parse_args(argv)
+    args = parse_args(parser, argv)  # with --config FILE
     try:
         names = args.method or [p.name for p in args.results]
         if len(names) != len(args.results):

@@ -17,6 +17,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from prox_drake.cli_config import parse_args  # noqa: E402
 from prox_drake.errors import InputError  # noqa: E402
 from prox_drake.scene import SDFGrid, load_scene_mesh  # noqa: E402
 
@@ -30,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="metres added around the mesh bounding box (default 0.5)")
     ap.add_argument("--no-cache", action="store_true", help="do not read or write the SDF cache")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
-    args = ap.parse_args(argv)
+    args = parse_args(ap, argv)  # with --config FILE
     try:
         t0 = time.perf_counter()
         mesh = load_scene_mesh(args.mesh)

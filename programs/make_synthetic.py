@@ -13,9 +13,9 @@ Default size: 4 scenes x 1 still recording x 20 frames + 3 sequences x 60 frames
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
+from prox_drake.cli_config import given, parse_args
 from prox_drake.synth.generate import SCENE_KINDS, SEQUENCE_KINDS, SynthConfig, dumps, generate
 from prox_drake.synth.keypoints import NoiseConfig
 
@@ -49,12 +49,11 @@ def main(argv=None) -> int:
                     help="tiny dataset for tests (1 scene, 2 frames, sdf-dim 64, image-scale 0.1) unless overridden")
     ap.add_argument("--workers", type=int, default=2, help="scenes generated in parallel processes (same output)")
     ap.add_argument("--no-progress", action="store_true")
-    args = ap.parse_args(argv)
-    given = {a.lstrip("-").replace("-", "_") for a in (argv if argv is not None else sys.argv[1:]) if a.startswith("--")}
+    args = parse_args(ap, argv)  # with --config FILE
     noise = NoiseConfig(sigma_px=args.keypoint_sigma)
     if args.quick:
         over = {k: getattr(args, k) for k in ("scenes", "frames", "sequences", "sequence_frames", "sdf_dim", "image_scale")
-                if k in given}
+                if k in given(args)}
         cfg = SynthConfig.quick(args.out, args.seed, noise=noise, depth=not args.no_depth,
                                 progress=not args.no_progress, workers=args.workers, **over)
     else:

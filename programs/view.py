@@ -22,6 +22,7 @@ import time
 import webbrowser
 from pathlib import Path
 
+from prox_drake.cli_config import parse_args
 from prox_drake.errors import InputError
 
 
@@ -45,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--port", type=int, help="Meshcat port (default: the first free from 7000)")
     parser.add_argument("--no-browser", action="store_true", help="only print the address")
     parser.add_argument("--serve-seconds", type=float, help="stop serving after this long (tests)")
-    args = parser.parse_args(argv)
+    args = parse_args(parser, argv)  # with --config FILE
 
     from prox_drake.viz.review import load_review
 

@@ -330,13 +330,17 @@ def _differences(old, new, where: str = "") -> list[str]:
     return [] if old == new else [where]
 
 
-def claim_run_config(out, rec: str, record: dict, overwrite: bool = False, free=PER_FRAME_FREE) -> Path:
+def claim_run_config(out, rec: str, record: dict, overwrite: bool = False, free=PER_FRAME_FREE,
+                     selected=None) -> Path:
     """Write the run record ``<out>/<rec>/config.json``, unless it would replace a different one.
 
     A rerun into a folder that already holds results of a run whose record differs in
     anything but the keys in ``free`` (per-frame runs: the frame selection) would skip
     those frames as done and mix two configurations: it is refused, unless ``overwrite``
-    (which refits every frame).  Same record: the run resumes.
+    (which refits every frame).  Same record: the run resumes.  A resume over another frame
+    selection (``selected``: its frame names) records the frames with results and the selected
+    ones, by name (or all, when the earlier run selected all), so the record still replays
+    every result in the folder.
 
     Raises:
         InputError: (naming the existing config.json) the differing keys.
@@ -356,6 +360,10 @@ def claim_run_config(out, rec: str, record: dict, overwrite: bool = False, free=
         diff = [d for d in _differences(old, new) if d.split(".")[0].split("[")[0] not in free]
         if diff:
             shown = ", ".join(diff[:8]) + (f" and {len(diff) - 8} more" if len(diff) > 8 else "")
-            raise InputError(path, f"the results there were fitted with a different configuration ({shown} "
-                                   "differ); rerun with --overwrite to refit every frame, or use another --out")
+            raise InputError(path, f"the results there were fitted with a different configuration (differing: "
+                                   f"{shown}); rerun with --overwrite to refit every frame, or use another --out")
+        if "frames" in free and old.get("frames") != new.get("frames") and new.get("frames") is not None:
+            # A resume over another selection: record every frame with a result, so a replay has them all.
+            new["frames"] = None if old.get("frames") is None else \
+                ",".join(sorted(set(result_frames(out, rec)) | set(selected or ())))
     return write_run_config(out, rec, new)

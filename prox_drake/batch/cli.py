@@ -6,8 +6,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from prox_drake.cli_config import parse_args as parse_with_config
+from prox_drake.cli_config import section
 from prox_drake.errors import InputError
-from prox_drake.fit.config import SOLVERS
+from prox_drake.fit.config import SOLVERS, FitConfig
 
 DESCRIPTION = """Fit a whole PROX-layout dataset in parallel: on a local process pool or a Ray cluster.
 
@@ -20,7 +22,8 @@ The work is split into tasks of --chunk-size consecutive frames of one recording
 OUT/<recording>/results/<frame>/000.npz (+ meshes/), as programs/fit.py writes them; progress is
 in OUT/batch_manifest.json, rewritten after every task.  Rerunning the same command redoes only
 unfinished work: frames with results are skipped, stale temporary files removed.  A failing task
-is retried --retries times, then reported.  Exit status: 0 all done, 1 some tasks failed, 2 bad
+is retried --retries times, then reported.  --config FILE.yaml gives the options and the full
+per-frame settings (section fit:, e.g. a preset from configs/); flags override it.  Exit status: 0 all done, 1 some tasks failed, 2 bad
 arguments or input.
 """
 
@@ -47,7 +50,7 @@ def parse_args(argv=None):
                    help="Ray cluster address ('auto': the cluster this machine belongs to); default: a local instance")
     p.add_argument("--retries", type=int, default=2, help="retries of a failed task (default 2)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    return p.parse_args(argv)
+    return parse_with_config(p, argv, sections={"fit": FitConfig}, aliases={"model": "body"})
 
 
 def main(argv=None) -> int:
@@ -55,7 +58,6 @@ def main(argv=None) -> int:
     from prox_drake.batch.driver import plan_tasks, run_batch
     from prox_drake.batch.executors import make_executor
     from prox_drake.batch.tasks import BatchSpec
-    from prox_drake.fit.config import FitConfig, SolverConfig
     from prox_drake.io import ProxDataset
 
     try:
@@ -68,7 +70,7 @@ def main(argv=None) -> int:
         dataset = ProxDataset(args.dataset)
         recordings = dataset.recordings() if args.recording == ["all"] else args.recording
         tasks = plan_tasks(dataset, recordings, args.frames, args.chunk_size)
-        config = FitConfig(mode=args.mode, solver=SolverConfig(name=args.solver), penetration=args.penetration)
+        config = section(args, "fit", FitConfig, {"mode": "mode", "solver.name": "solver", "penetration": "penetration"})
         spec = BatchSpec(dataset=str(args.dataset.resolve()), out=str(args.out.resolve()), config=config,
                          body=args.body, model_path=str(args.model_path.resolve()) if args.model_path else None)
     except (InputError, ValueError) as exc:
@@ -82,6 +84,9 @@ def main(argv=None) -> int:
     try:
         summary = run_batch(spec, tasks, executor, retries=args.retries, progress=not args.quiet,
                             header={"argv": list(sys.argv if argv is None else argv), "chunk_size": args.chunk_size})
+    except InputError as exc:  # e.g. OUT holds results of a differently configured run
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     finally:
         executor.close()
     for line in summary.lines():

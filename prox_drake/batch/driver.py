@@ -113,12 +113,18 @@ def run_batch(spec: BatchSpec, tasks: list[Task], executor, retries: int = 2, pr
     """
     from tqdm import tqdm
 
-    from prox_drake.io import ProxDataset, write_run_config
+    from prox_drake.config_io import claim_run_config, run_config
+    from prox_drake.io import ProxDataset
 
     out = Path(spec.out)
     out.mkdir(parents=True, exist_ok=True)
     recordings = sorted({t.recording for t in tasks})
     _clean_driver_tmp(out, recordings)
+    dataset = ProxDataset(spec.dataset)
+    for rec in recordings:
+        # Same run record as fit_recording writes (replayable by fit.py --config; a folder of a
+        # differently configured run is refused: InputError).
+        claim_run_config(out, rec, run_config(dataset, rec, spec.body, spec.config, model_path=spec.model_path))
     ids = [t.task_id for t in tasks]
     if len(set(ids)) != len(ids):
         raise ValueError("task ids must be unique")
@@ -138,10 +144,6 @@ def run_batch(spec: BatchSpec, tasks: list[Task], executor, retries: int = 2, pr
             summary.skipped.append(task.task_id)
     manifest.write()
 
-    dataset = ProxDataset(spec.dataset)
-    for rec in recordings:
-        # Same run record as fit_recording writes, so results of both look alike.
-        write_run_config(out, rec, {"fit": spec.config.to_dict(), "model": spec.body, "dataset": str(dataset.root)})
     shared = {}
     if spec.config.uses_scene:
         for name in sorted({dataset.scene_of(t.recording) for t in todo}):

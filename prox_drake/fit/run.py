@@ -100,8 +100,8 @@ def fit_recording(dataset: ProxDataset, rec: str, model: BodyModel, config: FitC
 
     summary = RecordingSummary(rec)
     all_frames = select_frames(dataset.frames(rec), frames)
-    claim_run_config(out, rec, run_config(dataset, rec, model.name, config, model_path=getattr(model, "path", None),
-                                          frames=frames), overwrite)  # refuses another run's folder
+    record = run_config(dataset, rec, model.name, config, model_path=getattr(model, "path", None), frames=frames)
+    claim_run_config(out, rec, record, overwrite, selected=all_frames)  # refuses another configuration's folder
     todo = []
     for f in all_frames:
         (summary.done_before if (not overwrite and result_done(out, rec, f)) else todo).append(f)

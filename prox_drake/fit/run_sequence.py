@@ -140,9 +140,9 @@ def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, con
 
     summary = SequenceSummary(rec)
     names = select_frames(dataset.frames(rec), frames)
-    claim_run_config(out, rec, run_config(dataset, rec, model.name, config.frame, model_path=getattr(model, "path", None),
-                                          frames=frames, sequence=config, init_results=init_results),
-                     overwrite, free=())  # the frame selection is the sequence: part of the run
+    record = run_config(dataset, rec, model.name, config.frame, model_path=getattr(model, "path", None),
+                        frames=frames, sequence=config, init_results=init_results)
+    claim_run_config(out, rec, record, overwrite, free=())  # the frame selection is the sequence: part of the run
     plan = window_plan(len(names), config.window, config.overlap)
     todo = []
     for s, e, ks, ke in plan:
