@@ -1,0 +1,170 @@
+# Sequence fitting (fit.py --sequence): each recording as one trajectory in overlapping windows
+# (one shape, smooth keypoints and pose, static contacts; LEMO-style), started from per-frame
+# tracking or --init-results.  The role of LEMO's and HuMoR's temporal stages, not their values.
+#
+# Use: python programs/fit.py --config configs/sequence.yaml --dataset DIR --recording REC --out OUT
+# A `sequence:` section implies --sequence.  Every field is listed: section sequence: ->
+# prox_drake.fit.sequence.SequenceConfig (without `frame`: the per-frame settings are the fit:
+# section, whose last stage's weights are the window program's), section fit: -> FitConfig; the
+# values are the library defaults, so this file equals SequenceConfig(frame=FitConfig(mode="prox")).
+# Window length and overlap: LEMO uses 100 and 30; 30 and 10 measured better here
+# (benchmarks/RESULTS.md).
+
+sequence:
+  window: 30  # window length (frames)
+  overlap: 10  # frames shared by neighbouring windows
+  pinned: null  # frames at a window's start fixed to the previous window (null: those it output)
+  keypoint_accel: 300000.0  # weight of 'smooth keypoints' (per (m/frame^2)^2)
+  pose_accel: 30.0  # weight of 'smooth pose' (per rad^2 / m^2 of second difference)
+  contact_static: 3000.0  # weight of 'contact static' (per m^2 of sliding per frame)
+  contact_threshold: 0.02  # SDF value (m) below which a vertex counts as in contact
+  iterations: 15  # Gauss-Newton iterations per window and active-set round
+  rounds: 3  # at most this many active-set rounds
+  ftol: 0.001  # relative cost decrease at which a window's solve stops
+  track_iterations: 12  # Gauss-Newton iterations per tracked frame
+  init_jump: 0.15  # per-frame starts in short runs between jumps above this (m/frame) are dropped
+  init_min_run: 5  #   ... runs shorter than this many frames (0: off)
+  init_sigma: 2.0  # Gaussian filter of the per-frame starts over time (frames; 0: off)
+  contact_parts: ['L_Leg', 'R_Leg', 'gluteus']  # parts of the contact-static term (LEMO: feet and gluteus)
+  contact_vertices: 200  # their farthest-point sample size
+  mode_candidates: []  # start poses each window is also solved from (e.g. [sit])
+  track_candidates: ['forward', 'backward']  # tracked seeds each window is also solved from: forward, backward
+  candidate_gap: 0.03  # a seed within this mean keypoint distance (m) of a listed one is not solved
+  candidate_iterations: 0  # screening iterations per seed (0: every seed gets the full solve)
+  contact_max_distance: 0.03  # E_C band (m) in the window program (null: the fit section's)
+
+fit:
+  mode: 'prox'  # rgb, prox, smplifyd or proxd
+  stages:  # the annealing schedule (PROX: 5 or 7 stages; here 4, scene terms last)
+    - name: 'camera'  # label in reports
+      free_translation: true  # which variables move: root translation,
+      free_global: true  #   global rotation,
+      free_body: false  #   body pose,
+      free_shape: false  #   shape
+      keypoints: 'torso'  # 'torso' (shoulders + hips: the camera stage) or 'all'
+      data_weight: 1.0  # weight of E_J (2D keypoints)
+      pose_prior: 0.0  # weight of the pose prior
+      shape_prior: 10.0  # weight of the shape prior
+      scene: false  # scene terms (E_P non-penetration, E_C contact) on in this stage (scene modes only)
+      depth: true  # E_D on in this stage (depth modes only)
+      depth_weight: 10.0  # weight of E_D
+      contact_weight: 1000.0  # weight of E_C
+      upright_prior: 1000.0  # weight of the body-up-is-world-up prior (tilt only)
+      self_contact: false  # self-penetration checked in this stage (when self_penetration is not 'off')
+      max_iterations: 200  # SNOPT / IPOPT iteration limit
+      gn_iterations: 30  # Gauss-Newton iteration limit
+      depth_anchor: 100.0  # weight of the camera-depth anchor to the initial estimate (0: off)
+    - name: 'body coarse'
+      free_translation: true
+      free_global: true
+      free_body: true
+      free_shape: false
+      keypoints: 'all'
+      data_weight: 1.0
+      pose_prior: 400.0
+      shape_prior: 100.0
+      scene: false
+      depth: true
+      depth_weight: 10.0
+      contact_weight: 1000.0
+      upright_prior: 1000.0
+      self_contact: false
+      max_iterations: 200
+      gn_iterations: 30
+      depth_anchor: 0.0
+    - name: 'body fine'
+      free_translation: true
+      free_global: true
+      free_body: true
+      free_shape: true
+      keypoints: 'all'
+      data_weight: 1.0
+      pose_prior: 50.0
+      shape_prior: 20.0
+      scene: false
+      depth: true
+      depth_weight: 100.0
+      contact_weight: 1000.0
+      upright_prior: 1000.0
+      self_contact: true
+      max_iterations: 200
+      gn_iterations: 30
+      depth_anchor: 0.0
+    - name: 'scene'
+      free_translation: true
+      free_global: true
+      free_body: true
+      free_shape: true
+      keypoints: 'all'
+      data_weight: 1.0
+      pose_prior: 30.0
+      shape_prior: 20.0
+      scene: true
+      depth: true
+      depth_weight: 500.0
+      contact_weight: 1000.0
+      upright_prior: 1000.0
+      self_contact: true
+      max_iterations: 200
+      gn_iterations: 60
+      depth_anchor: 0.0
+  solver:  # solver settings
+    name: 'gn'  # gn (Gauss-Newton SQP), gn+snopt, gn+ipopt, snopt, ipopt, lbfgs (PROX-style penalty baseline)
+    options: []  # extra solver options: [[key, value], ...] (Drake option names)
+    feasibility: 0.0001  # constraint violation above which a binding is reported violated
+    polish_iterations: 15  # iteration limit of the gn+snopt / gn+ipopt polish
+  penetration: 'constraint'  # E_P as 'constraint' (hard rows), 'penalty' (PROX's squared hinge) or 'off'
+  self_penetration: 'off'  # skeleton-sphere self-penetration: 'constraint', 'penalty' or 'off'
+  contact: true  # E_C on in scene modes
+  penalty_weight: 10000.0  # weight of E_P with penetration: 'penalty'
+  penetration_tolerance: 0.005  # metres a vertex may be inside the scene
+  penetration_vertices: 1500  # body vertices carrying non-penetration rows (farthest-point sample)
+  screen_distance: 0.06  # only vertices closer than this to the scene get rows (m)
+  contact_parts: ['L_Hand', 'R_Hand', 'L_Leg', 'R_Leg', 'gluteus', 'back', 'thighs']  # PROX contact parts (body_segments names)
+  contact_rho: 0.05  # E_C GMoF scale (m; PROX rho_contact)
+  contact_angle: 45.0  # E_C normal-angle threshold (deg; PROX contact_angle)
+  keypoint_sigma: 100.0  # E_J GMoF scale (pixels; PROX rho)
+  ignored_keypoints: ['Neck', 'RHip', 'LHip']  # OpenPose keypoints with weight 0 (PROX joints_to_ign 1, 9, 12)
+  orientation_flip_threshold: 25.0  # shoulder distance (px) below which the 180 deg trial runs (PROX side_view_thsh)
+  depth_rho: 0.2  # E_D GMoF scale (m; PROX rho_s2m)
+  depth_points: 1000  # subsample of depth points
+  min_depth: 0.5  # the root stays at least this far in front of the camera (m)
+  pose_prior: 'l2'  # 'l2' (PROX without VPoser) or 'anatomical'
+  pose_prior_config:  # sub-weights of the anatomical pose prior
+    deviation: 1.0  # weight of the per-joint deviation rows
+    function_scale: [1.0, 1.0, 1.0]  # factors per function: flexion, twist, ab/adduction
+    chain: 1.0  # weight of the spine / neck chain rows
+    symmetry: 0.0  # weight of the left/right mirror rows (0: off)
+    neutral: 'relaxed'  # 'relaxed' (arms hanging) or 'rest'
+    relaxed_arm_angle: 0.24434609527920614  # upper-arm angle from the vertical in the relaxed neutral (rad; 14 deg)
+    fallback_range: 1.5707963267948966  # range of motion of a joint without a known range (rad; pi/2)
+    reference_range: null  # rho_ref (rad), or null: normalised over the body joints
+  shape_prior: 'gaussian'  # 'gaussian' or 'population' (ANNY age-conditioned)
+  stature: null  # known standing height (m), or null
+  gender: null  # ANNY gender (0 male .. 1 female), or null
+  start_poses: ['stand', 'sit']  # start-pose candidates of the initialisation
+  seated_gate: 0.6  # the seated start is tried below this hip-to-knee / torso image height ratio
+  pose_prior_modes: ['stand', 'sit']  # modes of the L2 pose prior (each stage centres on the nearest)
+  swap_trial: true  # also try the arms exchanged when left/right look contradictory
+  limb_trial: false  # try each arm's depth-mirrored alternatives (off: measured worse)
+  depth_candidates: 1  # scene modes: depths along the camera ray given a short scene-stage solve
+  init_depth: 'sides'  # start depth from the torso: 'sides' (PROX) or 'least_foreshortened'
+  depth_trial_iterations: 8  # Gauss-Newton iterations of each depth candidate
+  scene_box: true  # keep the root inside the scene's bounding box
+  pose_prior_stiffness:  # [joint, local axes, factor] on the L2 pose prior (ANNY and SMPL-X names)
+    - ['clavicle.L', 'xyz', 10.0]
+    - ['clavicle.R', 'xyz', 10.0]
+    - ['shoulder01.L', 'xyz', 10.0]
+    - ['shoulder01.R', 'xyz', 10.0]
+    - ['lowerarm01.L', 'yz', 10.0]
+    - ['lowerarm01.R', 'yz', 10.0]
+    - ['lowerleg01.L', 'yz', 10.0]
+    - ['lowerleg01.R', 'yz', 10.0]
+    - ['L_Collar', 'xyz', 10.0]
+    - ['R_Collar', 'xyz', 10.0]
+    - ['L_Elbow', 'xz', 10.0]
+    - ['R_Elbow', 'xz', 10.0]
+    - ['L_Knee', 'yz', 10.0]
+    - ['R_Knee', 'yz', 10.0]
+  contact_average: 'valid'  # E_C mean over 'valid' vertices (PROX) or 'all'
+  contact_max_distance: 0.1  # E_C band (m): farther contact vertices are not valid
