@@ -46,7 +46,8 @@ def _one(action: argparse.Action, value, source, key: str):
     tp = action.type
     if tp is None or tp is str:
         if not isinstance(value, str):
-            raise InputError(source, f"{key}: expected a string, got {type(value).__name__} {value!r} (quote it)")
+            raise InputError(source, f"{key}: expected a string, got {type(value).__name__} {value!r} (quote it in "
+                                     "YAML, e.g. '0:20' or 'off')")
         out = value
     elif tp in (int, float, bool):
         if isinstance(value, bool) != (tp is bool) or not isinstance(value, (int, float)) or \
@@ -128,17 +129,19 @@ def read_config(parser: argparse.ArgumentParser, path, sections: dict | None = N
 
 def _given_on_command_line(parser: argparse.ArgumentParser, argv) -> set[str]:
     """Dests the command line sets explicitly (every default suppressed, nothing required)."""
-    saved = [(a, a.default, a.required, a.nargs) for a in parser._actions]
+    saved = [(a, a.default, a.required, a.nargs, a.type, a.choices) for a in parser._actions]
     try:
         for a in parser._actions:
             a.default = argparse.SUPPRESS
             a.required = False
-            if not a.option_strings and a.nargs is None:
-                a.nargs = "?"
+            if not a.option_strings:  # an absent positional then stays SUPPRESS (no type, no choices)
+                a.type, a.choices = None, None
+                if a.nargs is None:
+                    a.nargs = "?"
         ns, _ = parser.parse_known_args(argv)
     finally:
-        for a, default, required, nargs in saved:
-            a.default, a.required, a.nargs = default, required, nargs
+        for a, default, required, nargs, type_, choices in saved:
+            a.default, a.required, a.nargs, a.type, a.choices = default, required, nargs, type_, choices
     return set(vars(ns))
 
 

@@ -140,6 +140,9 @@ def _convert(tp, value, source, where, base=_MISSING):
     if tp is str:
         if isinstance(value, str):
             return value
+        if isinstance(value, bool):  # YAML 1.1 reads off/on/yes/no as booleans
+            raise InputError(source, f"{where}: expected str, got bool {value!r} (YAML reads off, on, yes, no "
+                                     "as booleans: quote the word, e.g. 'off')")
         raise _wrong(source, where, tp, value)
     if isinstance(tp, type) and issubclass(tp, os.PathLike):
         if isinstance(value, (str, os.PathLike)):
