@@ -397,3 +397,24 @@ def test_sequence_run_record_loads_back_into_the_same_sequence_config(dataset, t
     loaded = section(args, "sequence", SequenceConfig, {"window": "window", "overlap": "overlap",
                                                         "track_candidates": ("track_candidates", tracks)}, frame=frame)
     assert loaded == seq
+
+
+def test_fit_replays_a_sequence_run(dataset, tmp_path):
+    ds, rec = dataset
+    cfg = tmp_path / "seq.yaml"
+    cfg.write_text(QUICK_FIT.format(dataset=ds.root, rec=rec).replace("frames: '0:1'\n", "")
+                   + "sequence: {window: 3, overlap: 1, iterations: 2, rounds: 1, track_iterations: 3,"
+                     " track_candidates: [], keypoint_accel: 2e5}\n")
+    out, out2 = tmp_path / "out", tmp_path / "replay"
+    run = _run("fit.py", "--config", cfg, "--out", out)
+    assert run.returncode == 0 and "2 fitted" in run.stdout and "windows: 1 fitted" in run.stdout, run.stderr
+    record = json.loads((out / rec / "config.json").read_text())
+    assert record["sequence"]["keypoint_accel"] == 2e5 and "frame" not in record["sequence"]
+    replay = _run("fit.py", "--config", out / rec / "config.json", "--out", out2, "--quiet")
+    assert replay.returncode == 0 and "2 fitted" in replay.stdout, replay.stderr
+    first, second = _arrays(out, rec), _arrays(out2, rec)
+    assert first.keys() == second.keys()
+    for key, value in first.items():
+        assert value == second[key] if isinstance(value, list) else np.array_equal(value, second[key]), key
+    refused = _run("fit.py", "--config", cfg, "--out", out, "--window", "4")
+    assert refused.returncode == 2 and "sequence.window" in refused.stderr and refused.stderr.count("\n") == 1
