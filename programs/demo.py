@@ -25,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from prox_drake.cli_config import parse_args
+from prox_drake.cli_config import parse_args, section
 from prox_drake.paths import atomic_write_json
 
 
@@ -36,12 +36,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default: demo_out)")
     parser.add_argument("--frames", type=int, default=4, help="frames in the synthetic recording (default 4)")
     parser.add_argument("--seed", type=int, default=5)
-    parser.add_argument("--solver", default="gn", help="fit solver (default gn)")
-    args = parse_args(parser, argv)  # with --config FILE
+    parser.add_argument("--solver", default="gn", help="fit solver (default gn; a --config file may hold a fit: section)")
+    args = parse_args(parser, argv, sections={"fit": "prox_drake.fit.config:FitConfig"})  # with --config FILE
 
     from prox_drake.body import load_body_model
     from prox_drake.eval.evaluation import evaluate, markdown_table
-    from prox_drake.fit.config import FitConfig, SolverConfig
+    from prox_drake.fit.config import FitConfig
     from prox_drake.fit.run import fit_recording
     from prox_drake.io import ProxDataset
     from prox_drake.synth.generate import SynthConfig, generate
@@ -70,13 +70,13 @@ def main(argv: list[str] | None = None) -> int:
 
     t0 = time.perf_counter()
     model = load_body_model("anny")
-    config = FitConfig(mode="prox", solver=SolverConfig(name=args.solver))
+    config = section(args, "fit", FitConfig, {"solver.name": "solver"})  # prox mode unless the file's fit: says
     results = out / "results"
     summary = fit_recording(dataset, rec, model, config, results, overwrite=True, progress=False)
-    step(f"fit (prox, {args.solver}): {summary.line()}", t0)
+    step(f"fit ({config.mode}, {config.solver.name}): {summary.line()}", t0)
 
     t0 = time.perf_counter()
-    report = evaluate(ds_dir, {f"prox-{args.solver}": results})
+    report = evaluate(ds_dir, {f"{config.mode}-{config.solver.name}": results})
     atomic_write_json(out / "evaluation.json", report)
     step(f"evaluation -> {out / 'evaluation.json'}", t0)
     print(markdown_table(report))

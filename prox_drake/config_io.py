@@ -360,7 +360,13 @@ def claim_run_config(out, rec: str, record: dict, overwrite: bool = False, free=
         if not isinstance(old, dict):
             raise InputError(path, "unreadable run configuration next to existing results; rerun with --overwrite "
                                    "to refit, or use another --out")
-        diff = [d for d in _differences(old, new) if d.split(".")[0].split("[")[0] not in free]
+        ours = new
+        if "recording" not in old:  # written before run_config (fit, model, dataset): compare those
+            old = {k: v for k, v in old.items() if k != "init"}
+            if isinstance(old.get("dataset"), str):
+                old["dataset"] = os.fspath(Path(old["dataset"]).resolve())
+            ours = {k: v for k, v in new.items() if k in old or k == "sequence"}
+        diff = [d for d in _differences(old, ours) if d.split(".")[0].split("[")[0] not in free]
         if diff:
             shown = ", ".join(diff[:8]) + (f" and {len(diff) - 8} more" if len(diff) > 8 else "")
             raise InputError(path, f"the results there were fitted with a different configuration (differing: "

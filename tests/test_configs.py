@@ -377,6 +377,15 @@ def test_a_resume_over_other_frames_keeps_every_result_replayable(dataset, tmp_p
     assert json.loads((tmp_path / rec / "config.json").read_text())["model"] == "smplx"
     with pytest.raises(InputError, match="differing: frames"):  # a sequence's frames are part of the run
         claim_run_config(tmp_path, rec, run_config(ds, rec, "smplx", fit, frames="0:1"), free=())
+    # A record from before run_config (fit, model, dataset only) resumes when those agree.
+    legacy = {"fit": fit.to_dict(), "model": "anny", "dataset": str(ds.root)}
+    (tmp_path / rec / "config.json").write_text(json.dumps(to_data(legacy)))
+    claim_run_config(tmp_path, rec, run_config(ds, rec, "anny", fit, frames="0:1"))
+    (tmp_path / rec / "config.json").write_text(json.dumps(to_data(legacy)))
+    with pytest.raises(InputError, match=r"differing: fit\.keypoint_sigma"):
+        claim_run_config(tmp_path, rec, run_config(ds, rec, "anny", fit.with_(keypoint_sigma=5.0)))
+    with pytest.raises(InputError, match="differing: sequence"):
+        claim_run_config(tmp_path, rec, run_config(ds, rec, "anny", fit, sequence=SequenceConfig(frame=fit)))
 
 
 def test_sequence_run_record_loads_back_into_the_same_sequence_config(dataset, tmp_path):
