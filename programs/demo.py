@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default: demo_out)")
     parser.add_argument("--frames", type=int, default=4, help="frames in the synthetic recording (default 4)")
     parser.add_argument("--seed", type=int, default=5)
-    parser.add_argument("--solver", default="gn", help="fit solver (default gn; a --config file may hold a fit: section)")
+    parser.add_argument("--solver", default="gn", help="fit solver (default gn; --config FILE may hold a fit: section)")
     args = parse_args(parser, argv, sections={"fit": "prox_drake.fit.config:FitConfig"})  # with --config FILE
 
     from prox_drake.body import load_body_model

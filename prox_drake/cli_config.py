@@ -29,7 +29,7 @@ import os
 import sys
 from pathlib import Path
 
-from prox_drake.config_io import _type_name, from_dict, load_file, to_data, unknown_key
+from prox_drake.config_io import type_name, from_dict, load_file, to_data, unknown_key
 from prox_drake.errors import InputError
 
 _FLAG_ACTIONS = (argparse._StoreTrueAction, argparse._StoreFalseAction, argparse.BooleanOptionalAction)
@@ -52,7 +52,7 @@ def _one(action: argparse.Action, value, source, key: str):
     elif tp in (int, float, bool):
         if isinstance(value, bool) != (tp is bool) or not isinstance(value, (int, float)) or \
                 (tp is int and isinstance(value, float)):
-            raise InputError(source, f"{key}: expected {_type_name(tp)}, got {type(value).__name__} {value!r}")
+            raise InputError(source, f"{key}: expected {type_name(tp)}, got {type(value).__name__} {value!r}")
         out = tp(value)
     elif isinstance(tp, type) and issubclass(tp, os.PathLike):
         if not isinstance(value, str):

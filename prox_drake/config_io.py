@@ -37,19 +37,19 @@ _MISSING = object()
 
 
 # ----------------------------------------------------------------------------- typed loading
-def _type_name(tp) -> str:
+def type_name(tp) -> str:
     if tp is type(None):
         return "null"
     origin = typing.get_origin(tp)
     if origin is typing.Literal:
         return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
     if origin in (typing.Union, types.UnionType):
-        return " or ".join(_type_name(a) for a in typing.get_args(tp))
+        return " or ".join(type_name(a) for a in typing.get_args(tp))
     if origin is tuple:
         args = typing.get_args(tp)
         if len(args) == 2 and args[1] is Ellipsis:
-            return f"a list of {_type_name(args[0])}"
-        return f"a list of {len(args)} ({', '.join(_type_name(a) for a in args)})"
+            return f"a list of {type_name(args[0])}"
+        return f"a list of {len(args)} ({', '.join(type_name(a) for a in args)})"
     if dataclasses.is_dataclass(tp):
         return f"a mapping ({tp.__name__})"
     if tp is tuple:
@@ -65,7 +65,7 @@ def _got(value) -> str:
 
 
 def _wrong(source, where, tp, value) -> InputError:
-    return InputError(source, f"{where}: expected {_type_name(tp)}, got {_got(value)}")
+    return InputError(source, f"{where}: expected {type_name(tp)}, got {_got(value)}")
 
 
 def _freeze(value):
@@ -198,7 +198,7 @@ def from_dict(cls, data, *, source=None, where: str = "", base=None):
         elif base is not None:
             kwargs[name] = inner
         elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise InputError(source, f"missing key '{key}' ({_type_name(hints[name])})")
+            raise InputError(source, f"missing key '{key}' ({type_name(hints[name])})")
     try:
         return cls(**kwargs)
     except InputError:

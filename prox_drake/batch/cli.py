@@ -22,9 +22,11 @@ The work is split into tasks of --chunk-size consecutive frames of one recording
 OUT/<recording>/results/<frame>/000.npz (+ meshes/), as programs/fit.py writes them; progress is
 in OUT/batch_manifest.json, rewritten after every task.  Rerunning the same command redoes only
 unfinished work: frames with results are skipped, stale temporary files removed.  A failing task
-is retried --retries times, then reported.  --config FILE.yaml gives the options and the full
-per-frame settings (section fit:, e.g. a preset from configs/); flags override it.  Exit status: 0 all done, 1 some tasks failed, 2 bad
-arguments or input.
+is retried --retries times, then reported.  Exit status: 0 all done, 1 some tasks failed, 2 bad
+arguments or input (or OUT holds results of a differently configured run).
+
+--config FILE.yaml gives the options and the full per-frame settings (section fit:, e.g. a preset
+from configs/); flags on the command line override it.
 """
 
 
@@ -70,7 +72,8 @@ def main(argv=None) -> int:
         dataset = ProxDataset(args.dataset)
         recordings = dataset.recordings() if args.recording == ["all"] else args.recording
         tasks = plan_tasks(dataset, recordings, args.frames, args.chunk_size)
-        config = section(args, "fit", FitConfig, {"mode": "mode", "solver.name": "solver", "penetration": "penetration"})
+        config = section(args, "fit", FitConfig,
+                         {"mode": "mode", "solver.name": "solver", "penetration": "penetration"})
         spec = BatchSpec(dataset=str(args.dataset.resolve()), out=str(args.out.resolve()), config=config,
                          body=args.body, model_path=str(args.model_path.resolve()) if args.model_path else None)
     except (InputError, ValueError) as exc:
