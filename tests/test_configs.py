@@ -427,3 +427,16 @@ def test_fit_replays_a_sequence_run(dataset, tmp_path):
         assert value == second[key] if isinstance(value, list) else np.array_equal(value, second[key]), key
     refused = _run("fit.py", "--config", cfg, "--out", out, "--window", "4")
     assert refused.returncode == 2 and "sequence.window" in refused.stderr and refused.stderr.count("\n") == 1
+
+
+def test_fit_batch_reads_a_preset_and_refuses_a_differently_configured_folder(dataset, tmp_path):
+    ds, rec = dataset
+    out = tmp_path / "out"
+    name = ds.frames(rec)[0]
+    claim_run_config(out, rec, run_config(ds, rec, "anny", FitConfig(mode="rgb")))
+    (out / rec / "results" / name).mkdir(parents=True)
+    (out / rec / "results" / name / "000.npz").write_bytes(b"")  # "a result" of that rgb run
+    run = _run("fit_batch.py", "--config", REPO / "configs" / "proxd.yaml", "--dataset", ds.root, "--out", out,
+               "--workers", "1", "--quiet")
+    assert run.returncode == 2 and run.stderr.count("\n") == 1 and "Traceback" not in run.stderr, run.stderr
+    assert f"{out / rec / 'config.json'}: " in run.stderr and "differing: fit.mode" in run.stderr
