@@ -9,7 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from prox_drake.eval.evaluation import consecutive_runs, evaluate_method, markdown_table
+from prox_drake.eval.evaluation import (
+    NOT_CONSECUTIVE,
+    consecutive_runs,
+    evaluate_method,
+    markdown_table,
+    sequence_runs,
+)
 from prox_drake.io.ground_truth import write_ground_truth
 from prox_drake.io.results import FrameResult, result_path, write_frame_result
 
@@ -50,6 +56,44 @@ def make_results(out: Path, slide: float = 0.0, offset=(0.01, 0.0, 0.0), skip_la
 def test_consecutive_runs():
     frames = ["s001_frame_00002__a", "s001_frame_00004__b", "s001_frame_00006__c", "s001_frame_00010__d"]
     assert consecutive_runs(frames) == ([[0, 1, 2], [3]], 2)
+
+
+def test_sequence_runs_by_number_and_timestamp():
+    # Frames 1-4 at 30 fps, then frame 5 stamped 0.5 s later (a dropped stretch): two runs.
+    stamps = ["00.00.00.033", "00.00.00.067", "00.00.00.100", "00.00.00.133", "00.00.00.633"]
+    frames = [f"s001_frame_{i:05d}__{t}" for i, t in enumerate(stamps, start=1)]
+    runs = sequence_runs(frames, fps=30.0)
+    assert runs.runs == [[0, 1, 2, 3], [4]] and runs.timestamps
+    assert runs.dt[0] == pytest.approx(1 / 30)  # within 10 % of the nominal step: the nominal step
+    # Every 6th frame stamped 0.2 s apart (a subsampled recording): the timestamps give h.
+    sub = [f"s001_frame_{1 + 6 * i:05d}__00.00.00.{200 * i:03d}" for i in range(4)]
+    assert sequence_runs(sub, fps=30.0).runs == [[0, 1, 2, 3]] and sequence_runs(sub, 30.0).dt[0] == pytest.approx(0.2)
+    # A still recording: unrelated poses, no run longer than one frame.
+    assert sequence_runs(frames, still=True).runs == [[0], [1], [2], [3], [4]]
+
+
+def test_still_recording_gets_no_jitter(tmp_path):
+    make_dataset(tmp_path / "data")
+    make_results(tmp_path / "out", slide=0.01)
+    (tmp_path / "data" / "ground_truth" / REC / "meta.json").write_text(json.dumps({"action": "still"}))
+    report = evaluate_method(tmp_path / "data", tmp_path / "out", sdf_for_scene=lambda scene: FLOOR)
+    s = report["summary"]
+    assert s["jitter"] is None and s["skating"] is None and s["jitter_note"] == NOT_CONSECUTIVE
+    assert s["pje"] == pytest.approx(25.0)  # the per-frame metrics are unaffected
+    assert NOT_CONSECUTIVE in markdown_table({"methods": {"still": report}})
+
+
+def test_physical_metrics_without_ground_truth(tmp_path):
+    make_results(tmp_path / "out", slide=0.01, offset=(0.0, 0.0, -0.02))  # sunk 2 cm, feet sliding 1 cm/frame
+    report = evaluate_method(tmp_path / "nothing", tmp_path / "out", sdf_for_scene=lambda scene: FLOOR)
+    s = report["summary"]
+    assert not report["ground_truth"] and s["n_frames"] == 4 and s["pje"] is None
+    assert s["pen_max_mm"] == pytest.approx(20.0) and s["pen_deep_share"] == 1.0 and s["contact_frames"] == 1.0
+    assert s["contact_share"] == pytest.approx(6 / 25)  # the six foot points of 25 touch (sunk)
+    assert s["jitter"] == pytest.approx(0.0, abs=1e-9)
+    assert s["skating"] == pytest.approx(0.01 * 30)  # foot keypoints in contact from the predicted vertices
+    table = markdown_table({"methods": {"sunk": report}})
+    assert table.splitlines()[0].startswith("| method | frames | pen. mean mm | pen. deepest mm")
 
 
 def test_library_with_a_fake_floor_sdf(tmp_path):
@@ -115,13 +159,16 @@ def test_program_end_to_end(tmp_path):
     assert list(json.loads(out.read_text())["methods"]) == ["a", "b"]
 
 
-@pytest.mark.parametrize("case", ["no_ground_truth", "name_count", "scene_missing"])
+@pytest.mark.parametrize("case", ["no_dataset", "no_results", "name_count", "scene_missing"])
 def test_program_errors_are_one_line(tmp_path, case):
     make_dataset(tmp_path / "data")
     make_results(tmp_path / "a")
     args = ["--dataset", tmp_path / "data", "--results", tmp_path / "a", "--json", tmp_path / "r.json"]
-    if case == "no_ground_truth":
+    if case == "no_dataset":  # no --dataset and no config.json naming one: the scene needs it
+        args = args[2:]
+    elif case == "no_results":  # a dataset without ground truth and a results folder without results
         args[1] = tmp_path / "empty"
+        args[3] = tmp_path / "empty"
         (tmp_path / "empty").mkdir()
         args.append("--no-scene")
     elif case == "name_count":
@@ -131,8 +178,10 @@ def test_program_errors_are_one_line(tmp_path, case):
     assert proc.stderr.startswith("error: ") and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "r.json").exists()
-    if case == "no_ground_truth":
-        assert "ground_truth" in proc.stderr
+    if case == "no_dataset":
+        assert "--dataset" in proc.stderr
+    if case == "no_results":
+        assert "no <rec>/results/" in proc.stderr
 
 
 def test_with_the_scene_modules_sdf_grid(tmp_path):
