@@ -159,6 +159,8 @@ def plot_costs(methods: dict[str, dict[str, list[dict]]], path: str | os.PathLik
     if not methods:
         return None
     plt = _pyplot()
+    from matplotlib.ticker import NullFormatter
+
     fig, axes = plt.subplots(2, 2, figsize=(10, 5.5), gridspec_kw={"width_ratios": [1, 1.6]})
     gs = axes[0, 0].get_gridspec()
     for ax in axes[:, 0]:
@@ -190,6 +192,9 @@ def plot_costs(methods: dict[str, dict[str, list[dict]]], path: str | os.PathLik
             ax_cost.plot(x, np.maximum(hist["cost"], 1e-9), "-", color=c, marker=".", ms=3,
                          label=f"{name}: {frame}" if not bounds else None)
             ax_viol.plot(x, np.maximum(hist["violation"], 1e-9), "-", color=c, marker=".", ms=3)
+            if i == 0:  # stage names along the top of the first method's segments
+                ax_cost.annotate(s["stage"], (k, 1.0), xycoords=("data", "axes fraction"), fontsize=6,
+                                 rotation=90, va="top", ha="left", color="dimgrey")
             k += len(hist["cost"])
             bounds.append(k - 0.5)
         for b in bounds[:-1]:
@@ -199,9 +204,10 @@ def plot_costs(methods: dict[str, dict[str, list[dict]]], path: str | os.PathLik
     ax_stage.set_yticklabels(order, fontsize=7)
     ax_stage.invert_yaxis()
     ax_stage.set_xscale("log")
+    ax_stage.xaxis.set_minor_formatter(NullFormatter())
     ax_stage.set_xlabel("final cost per stage (median over frames)")
     ax_stage.legend(fontsize=7)
-    for ax, label in ((ax_cost, "total cost"), (ax_viol, "max violation")):
+    for ax, label in ((ax_cost, "total cost"), (ax_viol, "max violation (0 at 1e-9)")):
         ax.set_yscale("log")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
