@@ -53,6 +53,9 @@ def test_bad_frame_is_reported_and_skipped_then_resume(dataset, tmp_path):
     assert [s["stage"] for s in stages] == ["camera", "body"]
     assert "E_J keypoints" in stages[-1]["cost_terms"] and stages[-1]["iterations"] > 0
     assert all(s["max_violation"] >= 0 and s["time"] > 0 for s in stages)
+    # Gauss-Newton's per-iteration history: the start and every accepted step, ending at the stage's cost.
+    assert all(len(s["history"]["cost"]) == s["iterations"] + 1 for s in stages)
+    assert stages[-1]["history"]["cost"][-1] == pytest.approx(sum(stages[-1]["cost_terms"].values()), rel=1e-3)
     assert (tmp_path / rec / "config.json").is_file()
     again = fit_recording(ds, rec, model, config, tmp_path, progress=False)  # resume: nothing redone
     assert sorted(again.done_before) == sorted([frames[0], frames[2]]) and again.fitted == []

@@ -576,6 +576,7 @@ def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, 
     scene_on = config.uses_scene and stage.scene and data.scene is not None
     extra = np.zeros(0, dtype=int)
     t_stage = time.perf_counter()
+    history: list = []  # every round's iterations, in order
     for round_ in range(max_rounds):  # active-set rounds: add vertices found penetrating, re-solve
         if scene_on and config.penetration != "off":
             ctx["pen_points"] = _screened_penetration_points(model, params, data.scene.sdf, ctx["pen_candidates"],
@@ -595,6 +596,7 @@ def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, 
             options.setdefault(key, stage.max_iterations)
             report = solve(program, x0, config.solver.name, options, config.solver.feasibility)
         params = layout.unpack(report.x, params)
+        history += report.history
         state = FitState(model, layout, params)
         if not scene_on or config.penetration != "constraint":
             break
@@ -608,4 +610,5 @@ def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, 
         extra = np.union1d(extra, new)
     report.time = time.perf_counter() - t_stage  # all rounds
     report.rounds = round_ + 1
+    report.history = history
     return params, report

@@ -21,7 +21,8 @@ constraint violation is at most ``feasibility`` (1e-4) and either the cost decre
 ends: "no descent" (eight damping increases found no merit decrease), "stalled" (steps are
 accepted but the merit fell by less than 0.1 % over the last five) and "max iterations"
 (``max_iterations``, per stage ``Stage.gn_iterations``); the report carries the status, the
-iteration count, the time, the cost per term and the violated bindings.
+iteration count, the time, the cost per term, the violated bindings and the history (cost,
+cost per term and largest violation at the start and after every accepted step).
 
 Clarabel over OSQP: on a body started inside furniture OSQP hit its iteration limit on a third
 of the step QPs, Clarabel on none (~30 ms per QP with ~700 rows).
@@ -96,6 +97,7 @@ def solve_blocks(cost_blocks, con_blocks, lb, ub, x0, damping_groups=None, max_i
     warm: dict = {}  # the dense QP's working set, carried from step to step (same rows)
     status, iterations, x_new = "max iterations", 0, x
     merits = [f + merit_weight * viol]
+    history = [{"cost": f, "violation": worst, "terms": per_term}]  # the report's per-iteration record
     for iterations in range(1, max_iterations + 1):
         diag = np.zeros(n)
         for b, r, J in costs:
@@ -122,6 +124,7 @@ def solve_blocks(cost_blocks, con_blocks, lb, ub, x0, damping_groups=None, max_i
         lam = max(lam * 0.3, 1e-7)
         costs, f, per_term = _eval_costs(cost_blocks, x)
         cons, viol, worst, _ = _eval_constraints(con_blocks, x)
+        history.append({"cost": f, "violation": worst, "terms": per_term})
         if callback is not None:
             callback(iterations, x, f, viol)
         # A restoration step may raise f (the merit fell through the violation): not converged.
@@ -138,7 +141,7 @@ def solve_blocks(cost_blocks, con_blocks, lb, ub, x0, damping_groups=None, max_i
     violated = sorted(name for name, v in names.items() if v > feasibility)
     return SolveReport(x=x, success=status == "converged" and worst <= feasibility, status=status, solver="gn",
                        iterations=iterations, time=time.perf_counter() - t0, cost_terms=per_term,
-                       max_violation=worst, violated=violated)
+                       max_violation=worst, violated=violated, history=history)
 
 
 def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight, warm=None):

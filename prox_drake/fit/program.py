@@ -155,7 +155,11 @@ class SolveReport:
         time: wall seconds; cost_terms: term name -> cost at the solution;
         max_violation: largest constraint violation (>= 0), over every binding;
         violated: names of bindings violated by more than ``feasibility``;
-        rounds: active-set rounds of the stage (non-penetration rows added between rounds).
+        rounds: active-set rounds of the stage (non-penetration rows added between rounds);
+        history: per iteration (Gauss-Newton: the start, then each accepted step; every
+        active-set round of the stage in turn; empty for SNOPT / IPOPT / L-BFGS) a dict with
+        ``cost`` (total), ``violation`` (largest constraint violation, >= 0) and ``terms``
+        (term name -> cost).
     """
 
     x: np.ndarray
@@ -168,6 +172,15 @@ class SolveReport:
     max_violation: float
     violated: list
     rounds: int = 1
+    history: list = field(default_factory=list)
+
+    def compact_history(self) -> dict | None:
+        """``{"cost": [...], "violation": [...]}`` per iteration (4 / 3 significant digits, for
+        the results' metadata), or None when the solver kept no history."""
+        if not self.history:
+            return None
+        return {"cost": [float(f"{h['cost']:.4g}") for h in self.history],
+                "violation": [float(f"{h['violation']:.3g}") for h in self.history]}
 
 
 def run_nlp(prog, x0: np.ndarray, solver: str = "snopt", options: dict | None = None, label: str = ""):

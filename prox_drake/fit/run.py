@@ -79,11 +79,13 @@ def to_result(model: BodyModel, fit: FrameFit) -> FrameResult:
         status="; ".join(f"{s['stage']}: {s['status']}" for s in summary["stages"]),
         iterations=fit.iterations, time=fit.time, faces=model.faces,
         # Per stage: solver, status, iterations, time, cost per term, largest violation, violated
-        # bindings by name (JSON, since result metadata holds scalars and strings only).
+        # bindings by name, and the per-iteration total cost and largest violation (4 significant
+        # digits; Gauss-Newton only) (JSON, since result metadata holds scalars and strings only).
         metadata={"success": bool(fit.success), "max_violation": float(fit.max_violation),
                   "orientation": fit.orientation, "limb_trials": "; ".join(summary["limb_trials"]),
                   "solver": fit.stages[-1][1].solver if fit.stages else "",
-                  "stages_json": json.dumps(summary["stages"], default=float)},
+                  "stages_json": json.dumps([dict(s, history=r.compact_history()) for s, (_, r)
+                                             in zip(summary["stages"], fit.stages)], default=float)},
     )  # fmt: skip
 
 
