@@ -28,7 +28,8 @@ from prox_drake.fit.config import SOLVERS
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=__doc__.split("\n", 1)[1].strip())  # the rest: once each
     p.add_argument("--dataset", type=Path, required=True, help="PROX-layout dataset folder")
     p.add_argument("--recording", nargs="+", default=["all"], help="recording name(s), or 'all'")
     p.add_argument("--mode", choices=["rgb", "prox", "smplifyd", "proxd"], default="prox")

@@ -27,7 +27,8 @@ arguments or input.
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=DESCRIPTION.splitlines()[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=DESCRIPTION)
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=DESCRIPTION.split("\n", 1)[1].strip())  # the rest: the first line once
     p.add_argument("--dataset", type=Path, required=True, help="PROX-layout dataset folder")
     p.add_argument("--out", type=Path, required=True, help="results folder (shared by all workers)")
     p.add_argument("--recording", nargs="+", default=["all"], help="recording name(s), or 'all'")
