@@ -11,7 +11,10 @@ Everything goes to ``--out`` (default ``demo_out/``)::
 
     demo_out/dataset/                 the synthetic recording (PROX layout + ground_truth/)
     demo_out/results/<rec>/...        fits (PROX results layout)
-    demo_out/evaluation.json          metrics; the table is printed
+    demo_out/evaluation.json          metrics; the table is printed (the still recording's
+                                      frames are unrelated poses: no jitter or skating)
+    demo_out/plots/<rec>/*.png        per-frame error / penetration / contact, per-joint error,
+                                      cost per stage and per iteration
     demo_out/review.html              3D review: scene, bodies (fit blue, ground truth teal),
                                       camera, keypoint rays, timeline
     demo_out/overlays/*.png, overlay.mp4   the fit drawn over the camera images
@@ -40,6 +43,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from prox_drake.body import load_body_model
     from prox_drake.eval.evaluation import evaluate, markdown_table
+    from prox_drake.eval.plots import write_plots
     from prox_drake.fit.config import FitConfig, SolverConfig
     from prox_drake.fit.run import fit_recording
     from prox_drake.io import ProxDataset
@@ -77,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     report = evaluate(ds_dir, {f"prox-{args.solver}": results})
     atomic_write_json(out / "evaluation.json", report)
-    step(f"evaluation -> {out / 'evaluation.json'}", t0)
+    figures = write_plots(report, out / "plots")
+    step(f"evaluation -> {out / 'evaluation.json'}; {len(figures)} figures -> {out / 'plots'}", t0)
     print(markdown_table(report))
 
     t0 = time.perf_counter()

@@ -100,3 +100,15 @@ def test_cost_plot_from_stage_history(tmp_path):
                        "other": {"f0": [dict(s, history=None) for s in stages(2)]}}, tmp_path / "costs.png", "rec")
     _assert_png(path)
     assert plot_costs({"gn": {}}, tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
+
+
+def test_benchmark_figures_from_results_md(tmp_path):
+    proc = subprocess.run([str(PYTHON), str(REPO / "benchmarks" / "plot_results.py"), "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    for name in ("bench_sequence_scaling.png", "bench_priors_ablation.png"):
+        _assert_png(tmp_path / name)
+    # The committed figures are the ones RESULTS.md embeds.
+    text = (REPO / "benchmarks" / "RESULTS.md").read_text()
+    for name in ("bench_sequence_scaling.png", "bench_priors_ablation.png"):
+        assert f"](../docs/figures/{name})" in text and (REPO / "docs" / "figures" / name).is_file()
