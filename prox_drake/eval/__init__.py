@@ -1,5 +1,6 @@
 """Evaluation: metrics (``metrics``: PJE, V2V, Procrustes, penetration, contact, jitter,
-foot skating) and the dataset-level evaluator (``evaluation``) behind programs/evaluate.py."""
+foot skating), the dataset-level evaluator (``evaluation``: with or without ground truth) behind
+programs/evaluate.py, and its PNG figures (``plots``, matplotlib; imported on demand)."""
 
 from prox_drake.eval.metrics import (
     contact_scores,
