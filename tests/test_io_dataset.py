@@ -32,7 +32,9 @@ def dataset(tmp_path):
     write_cam2world(tmp_path / "cam2world" / "N3Office.json", X_WC)
     for frame in reversed(FRAMES):  # creation order must not matter
         write_openpose_json(tmp_path / "keypoints" / REC / f"{frame}_keypoints.json", [_person(0.3, 10), _person(0.8, 20)])
-        write_color(tmp_path / "recordings" / REC / "Color" / f"{frame}.jpg", np.zeros((48, 64, 3), np.uint8))
+        # 1280x720 (not PROX's 1920x1080, so the size must come from the file); the calibration's
+        # principal point and the keypoints must lie inside it.
+        write_color(tmp_path / "recordings" / REC / "Color" / f"{frame}.jpg", np.zeros((720, 1280, 3), np.uint8))
     segments = tmp_path / "body_segments"
     segments.mkdir()
     (segments / "L_Leg.json").write_text(json.dumps({"verts_ind": [5, 3, 5, 9], "faces_ind": [1, 2]}))
@@ -61,7 +63,7 @@ def test_frames_fall_back_to_color_images(dataset):
 
 def test_camera_uses_first_colour_image_size(dataset):
     camera = dataset.camera("N3Office")
-    assert (camera.width, camera.height) == (64, 48)
+    assert (camera.width, camera.height) == (1280, 720)
     assert camera.fx == 1060.53 and np.allclose(camera.p_WC, [0.5, -1.0, 1.2])
     assert dataset.image_size("OtherScene") == (1920, 1080)  # no images: the PROX default
 
@@ -70,7 +72,7 @@ def test_keypoints_person_rule_and_color(dataset):
     assert dataset.keypoints(REC, FRAMES[0]).body[0, 0] == 20.0  # max_conf
     assert dataset.keypoints(REC, FRAMES[0], person="first").body[0, 0] == 10.0
     img = dataset.read_color(REC, FRAMES[0])
-    assert img.shape == (48, 64, 3) and img.dtype == np.uint8
+    assert img.shape == (720, 1280, 3) and img.dtype == np.uint8
 
 
 def test_body_segments(dataset):

@@ -72,8 +72,13 @@ def _write(path: Path, people) -> Path:
     return path
 
 
+def _spread_body(conf: float = 0.9) -> list[float]:
+    # 25 distinct pixels: a detection with every keypoint on one pixel is degenerate (NoPersonError).
+    return [v for i in range(25) for v in (100.0 + 10 * i, 200.0 + 20 * i, conf)]
+
+
 def _person(**overrides):
-    person = {"pose_keypoints_2d": [100.0, 200.0, 0.9] * 25, "hand_left_keypoints_2d": [],
+    person = {"pose_keypoints_2d": _spread_body(), "hand_left_keypoints_2d": [],
               "hand_right_keypoints_2d": [], "face_keypoints_2d": []}
     person.update(overrides)
     return person
@@ -119,6 +124,7 @@ def test_writer_rejects_wrong_shapes(tmp_path):
 
 
 def test_old_openpose_keys_without_2d_suffix(tmp_path):
-    path = _write(tmp_path / "old_keypoints.json", [{"pose_keypoints": [5.0, 6.0, 0.5] * 25, "hand_left_keypoints": [1.0] * 63}])
+    body = [v for i in range(25) for v in (5.0 + i, 6.0 + 2 * i, 0.5)]
+    path = _write(tmp_path / "old_keypoints.json", [{"pose_keypoints": body, "hand_left_keypoints": [1.0] * 63}])
     kp = read_openpose_json(path)
-    assert kp.body[3].tolist() == [5.0, 6.0, 0.5] and kp.left_hand[0, 2] == 1.0
+    assert kp.body[3].tolist() == [8.0, 12.0, 0.5] and kp.left_hand[0, 2] == 1.0

@@ -15,11 +15,15 @@ Each camera file X in {Color, IR} holds:
 In a real PROX calibration the IR camera is (close to) D itself and Color's view_mtx is
 the depth-to-colour extrinsic.  ``cam2world/<Scene>.json`` is a row-major 4x4 nested list,
 PROX's cam2world = our ``X_WC`` (p_W = X_WC @ [p_C; 1]).
+
+Both files are read with the bounded reader :func:`prox_drake.io.jsonio.load_json`; the
+plausibility bounds (focal lengths, principal point, extrinsic and cam2world translations,
+distortion) are in :mod:`prox_drake.io.validate`, which states why each is what it is.
+Checks that need the image size or the scene run in :meth:`prox_drake.io.ProxDataset.camera`.
 """
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,14 +32,19 @@ import cv2
 import numpy as np
 
 from prox_drake.errors import InputError
+from prox_drake.io import validate
+from prox_drake.io.jsonio import load_json
 from prox_drake.paths import atomic_write_json
+
+# Calibration and cam2world files are < 2 KB; 1 MiB is generous.
+MAX_CALIBRATION_BYTES = 1024 * 1024
 
 _DISTORTION_LENGTHS = (4, 5, 8, 12, 14)
 # Tolerances for the consistency checks; loose enough for values printed with ~6 digits.
 _INTRINSICS_TOL = 1e-6  # relative, camera_mtx vs f/c
 _ROTATION_TOL = 1e-4  # |R_view - Rodrigues(R)| entries
 _TRANSLATION_TOL = 1e-5  # metres, view_mtx[:, 3] vs T
-_RIGID_TOL = 1e-3  # |R^T R - I| for cam2world
+_RIGID_TOL = validate.RIGID_TOL  # |R^T R - I| for view_mtx and cam2world
 
 
 @dataclass
@@ -91,7 +100,7 @@ def _array(path, data: dict, key: str, shape: tuple[int, ...] | None = None) -> 
         raise InputError(path, f"missing key {key!r}")
     try:
         arr = np.asarray(data[key], dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # ragged lists, strings, dicts
         raise InputError(path, f"key {key!r} is not a numeric array") from None
     if shape is not None and arr.shape != shape:
         raise InputError(path, f"key {key!r} has shape {arr.shape}, expected {shape}")
@@ -100,15 +109,9 @@ def _array(path, data: dict, key: str, shape: tuple[int, ...] | None = None) -> 
     return arr
 
 
-def _load_json(path: str | os.PathLike):
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file not found")
-    try:
-        with open(path) as handle:
-            return json.load(handle)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"not valid JSON ({exc})") from None
+def _load_json(path: str | os.PathLike, what: str):
+    # what = "file" keeps the historical message "<path>: file not found".
+    return load_json(Path(path), what, max_bytes=MAX_CALIBRATION_BYTES)
 
 
 def read_calibration(path: str | os.PathLike, strict: bool = True) -> CameraCalibration:
@@ -120,15 +123,18 @@ def read_calibration(path: str | os.PathLike, strict: bool = True) -> CameraCali
 
     Raises:
         InputError naming ``path`` for a missing file, broken JSON, missing keys, wrong
-        shapes, NaNs or non-matching fields.
+        shapes, NaNs, non-matching fields, or values beyond the bounds of
+        :mod:`prox_drake.io.validate` (f not in (0, 4e5] px, |c| > 2e4 px, a view_mtx
+        translation > 10 m, a distortion coefficient > 1e4).
     """
-    data = _load_json(path)
+    data = _load_json(path, "file")
     if not isinstance(data, dict):
         raise InputError(path, "expected a JSON object with keys c, f, k, camera_mtx, view_mtx, R, T")
     f = _array(path, data, "f", (2,))
     c = _array(path, data, "c", (2,))
     if f[0] <= 0 or f[1] <= 0:
         raise InputError(path, f"focal lengths must be positive, got f={f.tolist()}")
+    validate.check_focal_absolute(float(f[0]), float(f[1]), float(c[0]), float(c[1]), path)
     K_file = _array(path, data, "camera_mtx", (3, 3))
     calib = CameraCalibration(float(f[0]), float(f[1]), float(c[0]), float(c[1]), path=str(path))
     scale = max(abs(f).max(), abs(c).max(), 1.0)
@@ -138,6 +144,8 @@ def read_calibration(path: str | os.PathLike, strict: bool = True) -> CameraCali
     k = k.ravel()
     if len(k) not in _DISTORTION_LENGTHS:
         raise InputError(path, f"key 'k' has {len(k)} coefficients, expected one of {_DISTORTION_LENGTHS}")
+    if np.abs(k).max() > validate.MAX_DISTORTION:
+        raise InputError(path, f"distortion coefficient of magnitude {np.abs(k).max():g} in 'k' (> {validate.MAX_DISTORTION:g})")
     calib.k = k
     view = _array(path, data, "view_mtx")
     if view.shape == (4, 4):  # tolerate a homogeneous 4x4 with a [0 0 0 1] last row
@@ -147,6 +155,11 @@ def read_calibration(path: str | os.PathLike, strict: bool = True) -> CameraCali
     R_view = view[:, :3]
     if np.abs(R_view.T @ R_view - np.eye(3)).max() > _RIGID_TOL or np.linalg.det(R_view) <= 0:
         raise InputError(path, "view_mtx[:, :3] is not a rotation matrix")
+    if np.linalg.norm(view[:, 3]) > validate.MAX_EXTRINSIC_TRANSLATION_M:
+        raise InputError(
+            path, f"view_mtx translation {view[:, 3].tolist()} is {np.linalg.norm(view[:, 3]):.3g} m "
+            f"(> {validate.MAX_EXTRINSIC_TRANSLATION_M:g} m between cameras of one device; units must be metres)"
+        )
     calib.view_mtx = view
     if strict and ("R" in data or "T" in data):
         R = _array(path, data, "R")
@@ -222,23 +235,16 @@ def read_cam2world(path: str | os.PathLike) -> np.ndarray:
     """Read ``cam2world/<Scene>.json`` and return ``X_WC`` (4, 4), metres.
 
     Raises:
-        InputError naming ``path`` if missing, not JSON, not 4x4, not finite, or not rigid.
+        InputError naming ``path`` if missing, not JSON, not 4x4, not finite, not rigid, or
+        translated more than 1 km (:func:`prox_drake.io.validate.check_cam2world`).  Whether
+        the camera is near its scene is checked by :meth:`prox_drake.io.ProxDataset.camera`.
     """
-    data = _load_json(path)
+    data = _load_json(path, "file")
     try:
         X = np.asarray(data, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InputError(path, "expected a 4x4 nested list of numbers") from None
-    if X.shape != (4, 4):
-        raise InputError(path, f"cam2world has shape {X.shape}, expected (4, 4)")
-    if not np.all(np.isfinite(X)):
-        raise InputError(path, "cam2world holds NaN or infinite values")
-    R = X[:3, :3]
-    if np.abs(X[3] - [0, 0, 0, 1]).max() > 1e-9:
-        raise InputError(path, f"cam2world last row is {X[3].tolist()}, expected [0, 0, 0, 1]")
-    if np.abs(R.T @ R - np.eye(3)).max() > _RIGID_TOL or np.linalg.det(R) <= 0:
-        raise InputError(path, "cam2world rotation block is not a rotation matrix")
-    return X
+    return validate.check_cam2world(X, path)
 
 
 def write_cam2world(path: str | os.PathLike, X_WC: np.ndarray) -> None:

@@ -14,11 +14,18 @@ Recording names are ``Scene_Subject_Seq``; the scene is ``rec.split('_')[0]``.  
 (``s001_frame_00001__00.00.00.033``; the timestamps differ per recording) are always
 globbed and sorted, never constructed: from ``keypoints/<rec>/*_keypoints.json`` if there
 are any, else from ``recordings/<rec>/Color/*.jpg``.  ``X_WC`` is built here and nowhere else.
+
+Pre-fit checks (bounds and reasons in :mod:`prox_drake.io.validate`) run here because this
+is where the pieces meet: :meth:`ProxDataset.camera` checks Color.json's intrinsics against
+the colour image size and the camera position against the scene's box;
+:meth:`ProxDataset.keypoints` checks the keypoints lie in the image; depth images and masks
+must have the size their calibration / the colour image implies.  The image size is taken
+from the scene's first Color image; without one it is the PROX default 1920 x 1080, a guess,
+so then the intrinsics are not checked against it.
 """
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,9 +36,10 @@ import numpy as np
 from prox_drake.camera import Camera
 from prox_drake.errors import InputError
 from prox_drake.io import depth as depth_mod
-from prox_drake.io import images
+from prox_drake.io import images, validate
 from prox_drake.io.calibration import CameraCalibration, read_calibration, read_cam2world
-from prox_drake.io.keypoints import Keypoints2D, read_openpose_json
+from prox_drake.io.jsonio import load_json
+from prox_drake.io.keypoints import Keypoints2D, read_openpose_people, select_person
 
 KEYPOINT_SUFFIX = "_keypoints.json"
 DEFAULT_IMAGE_SIZE = (1920, 1080)
@@ -58,7 +66,9 @@ class ProxDataset:
         self.flip = flip
         self.strict_calibration = strict_calibration
         self._calib: dict[str, CameraCalibration] = {}
-        self._image_size: dict[str, tuple[int, int]] = {}
+        self._image_size: dict[str, tuple[tuple[int, int], Path | None]] = {}
+        self._scene_box: dict[str, tuple[np.ndarray, np.ndarray, Path] | None] = {}
+        self._depth_shape: tuple[tuple[int, ...], Path] | None = None
 
     # -- layout ---------------------------------------------------------------------------
     @property
@@ -136,49 +146,141 @@ class ProxDataset:
 
     def image_size(self, scene: str) -> tuple[int, int]:
         """(width, height) of the first Color image of any recording of ``scene``, else 1920x1080."""
+        return self._image_size_and_source(scene)[0]
+
+    def _image_size_and_source(self, scene: str) -> tuple[tuple[int, int], Path | None]:
+        """((width, height), the image it was read from, or None for the 1920x1080 default)."""
         if scene not in self._image_size:
             self._image_size[scene] = self._find_image_size(scene)
         return self._image_size[scene]
 
-    def _find_image_size(self, scene: str) -> tuple[int, int]:
+    def _find_image_size(self, scene: str) -> tuple[tuple[int, int], Path | None]:
         for rec in self.recordings():
             if scene_of(rec) != scene:
                 continue
             color_dir = self.recording_dir(rec) / "Color"
             first = sorted(color_dir.glob("*.jpg"))[:1] if color_dir.is_dir() else []
             if first:
-                return images.image_size(first[0])
-        return DEFAULT_IMAGE_SIZE
+                w, h = images.image_size(first[0])
+                return validate.check_image_size(w, h, first[0], "colour image"), first[0]
+        return DEFAULT_IMAGE_SIZE, None
+
+    def scene_box(self, scene: str) -> tuple[np.ndarray, np.ndarray, Path] | None:
+        """(lo (3,), hi (3,), source) box of the scene in W (metres), or None if unknown.
+
+        From ``sdf/<scene>.json`` (tiny; the scene loader checks that it covers the scan), else
+        from the scan mesh's bounds (loaded once); None if neither file exists.  A malformed SDF
+        json is skipped here: loading the scene reports it.
+        """
+        if scene not in self._scene_box:
+            self._scene_box[scene] = self._find_scene_box(scene)
+        return self._scene_box[scene]
+
+    def _find_scene_box(self, scene: str):
+        jpath = self.sdf_paths(scene)[0]
+        if jpath.is_file():
+            try:
+                meta = load_json(jpath, "SDF json file", max_bytes=1024 * 1024)
+                lo = np.asarray(meta["min"], dtype=float).reshape(3)
+                hi = np.asarray(meta["max"], dtype=float).reshape(3)
+                if np.isfinite(lo).all() and np.isfinite(hi).all() and (hi > lo).all():
+                    return lo, hi, jpath
+            except (InputError, TypeError, ValueError, KeyError, OverflowError, IndexError):
+                pass
+        mpath = self.scene_mesh_path(scene)
+        if mpath.is_file():
+            from prox_drake.scene.mesh import load_scene_mesh  # lazy: only without an SDF json
+
+            bounds = np.asarray(load_scene_mesh(mpath).bounds, dtype=float)
+            return bounds[0], bounds[1], mpath
+        return None
 
     def camera(self, scene: str) -> Camera:
-        """Colour camera of a scene: Color.json intrinsics, ``X_WC`` from cam2world."""
+        """Colour camera of a scene: Color.json intrinsics, ``X_WC`` from cam2world.
+
+        Raises:
+            InputError naming Color.json if its intrinsics do not fit the colour image size
+            (focal lengths 0.1x..20x the longer side, principal point inside), naming the
+            cam2world file if it is not a rigid transform in metres or puts the camera more
+            than 3 m outside the scene's box (:meth:`scene_box`).
+        """
         color = self.calibration("Color")
-        width, height = self.image_size(scene)
-        X_WC = read_cam2world(self.cam2world_path(scene))
+        (width, height), size_source = self._image_size_and_source(scene)
+        if size_source is not None:  # the 1920x1080 default is a guess: nothing to check against
+            validate.check_intrinsics(color.fx, color.fy, color.cx, color.cy, width, height,
+                                      self.calibration_path("Color"), size_source)
+        path = self.cam2world_path(scene)
+        X_WC = read_cam2world(path)
+        box = self.scene_box(scene)
+        if box is not None:
+            validate.check_camera_near_scene(X_WC[:3, 3], box[0], box[1], path, box[2])
         return Camera(color.fx, color.fy, color.cx, color.cy, width, height, X_WC)
 
     # -- per-frame data -------------------------------------------------------------------
     def keypoints(self, rec: str, frame: str, person: str | int = "max_conf") -> Keypoints2D:
-        """One person's OpenPose keypoints (as stored, i.e. in the flipped frame)."""
-        return read_openpose_json(self.keypoints_path(rec, frame), person)
+        """One person's OpenPose keypoints (as stored, i.e. in the flipped frame), pixels.
+
+        Raises:
+            InputError / NoPersonError naming the file: see :func:`read_openpose_people` and
+            :func:`select_person`; also if the chosen person's confident keypoints lie
+            outside the scene's colour image (:meth:`image_size`) by more than 25 %.
+        """
+        path = self.keypoints_path(rec, frame)
+        chosen = select_person(read_openpose_people(path), person, path)
+        (width, height), size_source = self._image_size_and_source(scene_of(rec))
+        parts = {"body": chosen.body, "left hand": chosen.left_hand, "right hand": chosen.right_hand, "face": chosen.face}
+        validate.check_keypoints_in_image(parts, width, height, path, size_source)
+        return chosen
 
     def read_color(self, rec: str, frame: str) -> np.ndarray:
-        """(H, W, 3) uint8 BGR, flipped if ``self.flip``."""
-        return images.read_color(self.color_path(rec, frame), self.flip)
+        """(H, W, 3) uint8 BGR, flipped if ``self.flip``; InputError if not the scene's image size."""
+        path = self.color_path(rec, frame)
+        img = images.read_color(path, self.flip)
+        (width, height), source = self._image_size_and_source(scene_of(rec))
+        if source is not None and img.shape[:2] != (height, width):
+            raise InputError(path, f"colour image is {img.shape[1]} x {img.shape[0]} px, the scene's first ({source}) "
+                                   f"is {width} x {height}")
+        return img
 
     def read_depth(self, rec: str, frame: str) -> np.ndarray:
-        """(H, W) metres, flipped if ``self.flip``."""
-        return images.read_depth(self.depth_path(rec, frame), self.flip)
+        """(H, W) metres, flipped if ``self.flip``.
+
+        Raises:
+            InputError naming the png if its size differs from the first depth image read,
+            or (when IR.json exists) does not fit IR.json's principal point
+            (:func:`prox_drake.io.validate.check_depth_size`).
+        """
+        path = self.depth_path(rec, frame)
+        depth = images.read_depth(path, self.flip)
+        if self._depth_shape is not None and depth.shape != self._depth_shape[0]:
+            raise InputError(path, f"depth image is {depth.shape[1]} x {depth.shape[0]} px, but "
+                                   f"{self._depth_shape[1]} is {self._depth_shape[0][1]} x {self._depth_shape[0][0]}")
+        if self._depth_shape is None:
+            ir_path = self.calibration_path("IR")
+            if ir_path.is_file():
+                ir = self.calibration("IR")
+                validate.check_depth_size(depth.shape, ir.cx, ir.cy, path, ir_path)
+            self._depth_shape = (depth.shape, path)
+        return depth
 
     def read_mask(self, rec: str, frame: str) -> tuple[np.ndarray, bool]:
-        """(mask, on_color); see :meth:`mask_path`."""
+        """(mask, on_color); see :meth:`mask_path`.  A BodyIndexColor mask must be colour-sized."""
         path, on_color = self.mask_path(rec, frame)
-        return images.read_mask(path, self.flip), on_color
+        mask = images.read_mask(path, self.flip)
+        (width, height), source = self._image_size_and_source(scene_of(rec))
+        if on_color and source is not None and mask.shape[:2] != (height, width):
+            raise InputError(path, f"BodyIndexColor mask is {mask.shape[1]} x {mask.shape[0]} px, the colour images "
+                                   f"({source}) are {width} x {height}")
+        return mask, on_color
 
     def depth_points(self, rec: str, frame: str, mask: bool = True, min_z: float = 0.01) -> np.ndarray:
         """(N, 3) body points p_C (metres, colour camera frame); see prox_drake.io.depth."""
+        self.calibration("IR")  # before read_depth, so its size check always runs
         depth_m = self.read_depth(rec, frame)
         mask_img, on_color = self.read_mask(rec, frame) if mask else (None, True)
+        if mask_img is not None and not on_color and mask_img.shape != depth_m.shape:
+            raise InputError(self.mask_path(rec, frame)[0], f"BodyIndex mask is {mask_img.shape[1]} x {mask_img.shape[0]} "
+                                                            f"px, the depth image is {depth_m.shape[1]} x {depth_m.shape[0]}")
         return depth_mod.depth_points(
             depth_m, self.calibration("IR"), self.calibration("Color"), mask_img, on_color, min_z
         )
@@ -198,17 +300,11 @@ class ProxDataset:
 def read_body_segment(path: str | os.PathLike) -> np.ndarray:
     """Vertex ids of one body-segment file: ``{"verts_ind": [...]}`` or a flat list."""
     path = Path(path)
-    try:
-        with open(path) as handle:
-            data = json.load(handle)
-    except FileNotFoundError:
-        raise InputError(path, "file not found") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"not valid JSON ({exc})") from None
+    data = load_json(path, "file")
     ids = data.get("verts_ind") if isinstance(data, dict) else data
     try:
         arr = np.asarray(ids, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         arr = None
     if arr is None or arr.ndim != 1 or not np.all(np.isfinite(arr)) or np.any(arr < 0) or np.any(arr != np.round(arr)):
         raise InputError(path, "expected a list of non-negative integer vertex ids (or {'verts_ind': [...]})")

@@ -55,11 +55,13 @@ def read_ground_truth(path: str | os.PathLike) -> GroundTruth:
     """Read and validate a ground-truth npz.
 
     Raises:
-        InputError naming ``path`` if missing, unreadable, missing keys, wrong shapes or NaN.
+        InputError naming ``path`` if missing, larger than 1 GiB, unreadable (any decoder
+        exception), missing keys, non-numeric or wrongly shaped arrays, or NaN.
     """
+    from prox_drake.io.jsonio import check_file_size
+
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "ground-truth file not found")
+    check_file_size(path, 1024 * 1024 * 1024, "ground-truth file")  # a real one is ~0.3 MB
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {key: data[key] for key in data.files}
@@ -73,10 +75,14 @@ def read_ground_truth(path: str | os.PathLike) -> GroundTruth:
             arr = arrays[key]
             if arr.ndim != 2 or arr.shape[1] != 3:
                 raise InputError(path, f"{key!r} has shape {arr.shape}, expected (n, 3)")
+            if arr.dtype.kind not in "iuf":
+                raise InputError(path, f"{key!r} has non-numeric dtype {arr.dtype}")
             if not np.all(np.isfinite(arr)):
                 raise InputError(path, f"{key!r} holds NaN or infinite values")
     contact = arrays.get("contact")
     if contact is not None:
+        if contact.dtype.kind not in "biu":
+            raise InputError(path, f"'contact' has dtype {contact.dtype}, expected bool")
         contact = contact.astype(bool).ravel()
         if len(contact) != len(arrays["vertices"]):
             raise InputError(path, f"'contact' has {len(contact)} entries for {len(arrays['vertices'])} vertices")
@@ -85,6 +91,6 @@ def read_ground_truth(path: str | os.PathLike) -> GroundTruth:
         joints=arrays["joints"].astype(float),
         keypoints=arrays["keypoints"].astype(float) if "keypoints" in arrays else None,
         contact=contact,
-        model=str(arrays["model"]) if "model" in arrays else "",
+        model=str(arrays["model"]) if "model" in arrays and arrays["model"].size == 1 else "",
         path=str(path),
     )

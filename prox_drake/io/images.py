@@ -21,18 +21,27 @@ import cv2
 import numpy as np
 
 from prox_drake.errors import InputError
+from prox_drake.io.jsonio import check_file_size
+from prox_drake.io.validate import MAX_IMAGE_SIDE
 from prox_drake.paths import atomic_open
 
 DEPTH_PNG_PER_METRE = 8.0 * 1000.0  # png value = depth[m] * 1000 [mm] * 8
+# A 1920x1080 PROX jpg is < 1 MB and a 512x424 depth png < 0.5 MB; an uncompressed
+# 20000 x 20000 x 3 image would be 1.2 GB, so 256 MiB only stops absurd files.
+MAX_IMAGE_BYTES = 256 * 1024 * 1024
 
 
 def _imread(path: str | os.PathLike, flags: int, what: str) -> np.ndarray:
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, f"{what} image not found")
-    img = cv2.imread(str(path), flags)
+    check_file_size(path, MAX_IMAGE_BYTES, f"{what} image")
+    try:
+        img = cv2.imread(str(path), flags)
+    except Exception as exc:  # cv2.error (e.g. over OpenCV's pixel limit), MemoryError
+        raise InputError(path, f"cannot decode {what} image ({type(exc).__name__}: {exc})") from None
     if img is None or img.size == 0:
         raise InputError(path, f"cannot decode {what} image")
+    if max(img.shape[:2]) > MAX_IMAGE_SIDE:
+        raise InputError(path, f"{what} image is {img.shape[1]} x {img.shape[0]} px (limit {MAX_IMAGE_SIDE} px a side)")
     return img
 
 

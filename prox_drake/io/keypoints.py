@@ -11,8 +11,16 @@ Person selection when a file holds several people (``person=``):
 * ``"first"``: the first person with any non-zero body confidence (PROX/SMPLify-X order).
 * an ``int``: that index in ``people``.
 
-A file with no person, or whose candidates all have zero body confidence, raises
-:class:`NoPersonError`.
+Only *usable* people are candidates for ``"first"``/``"max_conf"``: some non-zero body
+confidence and not degenerate (confident body keypoints spanning at least a few pixels,
+see :func:`prox_drake.io.validate.degenerate_reason`; all keypoints on one pixel fit a body
+at any distance).  A file with no usable person raises :class:`NoPersonError`, as does an
+explicitly indexed person that is not usable.
+
+Files are read with the bounded reader :func:`prox_drake.io.jsonio.load_json` (size,
+nesting depth, finite numbers), and every keypoint must be finite with a confidence in
+[0, 2] (:func:`prox_drake.io.validate.check_keypoint_values`).  Whether the keypoints lie
+inside the image needs the image size: :meth:`prox_drake.io.ProxDataset.keypoints` checks it.
 """
 
 from __future__ import annotations
@@ -25,7 +33,12 @@ from pathlib import Path
 import numpy as np
 
 from prox_drake.errors import InputError, NoPersonError
+from prox_drake.io.jsonio import load_json
+from prox_drake.io.validate import check_keypoint_values, degenerate_reason
 from prox_drake.paths import atomic_open
+
+# An OpenPose file is ~4 KB per person; 16 MiB would be thousands of people.
+MAX_KEYPOINT_FILE_BYTES = 16 * 1024 * 1024
 
 # OpenPose part name -> (json key, number of keypoints).  Order = OpenPose's key order.
 _PARTS = {
@@ -86,7 +99,7 @@ def _parse_part(path, person: dict, index: int, name: str) -> np.ndarray:
         return np.zeros((n, 3))  # OpenPose writes [] for a disabled hand/face detector
     try:
         arr = np.asarray(raw, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InputError(path, f"people[{index}].{key} is not a flat list of numbers") from None
     if arr.ndim != 1 or arr.size != 3 * n:
         raise InputError(path, f"people[{index}].{key} has {arr.size} values, expected {3 * n} ({n} x 3)")
@@ -99,17 +112,12 @@ def read_openpose_people(path: str | os.PathLike) -> list[Keypoints2D]:
     """All people in an OpenPose JSON file, in file order (zero-confidence ones included).
 
     Raises:
-        InputError naming ``path`` for a missing file, broken JSON, missing
-        ``people``/``pose_keypoints_2d``, wrong lengths or NaNs.
+        InputError naming ``path`` for a missing, oversized or too deeply nested file,
+        broken JSON, missing ``people``/``pose_keypoints_2d``, wrong lengths, NaNs, or
+        confidences outside [0, 2].
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "keypoint file not found")
-    try:
-        with open(path) as handle:
-            data = json.load(handle)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"not valid JSON ({exc})") from None
+    data = load_json(path, "keypoint file", max_bytes=MAX_KEYPOINT_FILE_BYTES)
     if not isinstance(data, dict) or not isinstance(data.get("people"), list):
         raise InputError(path, "expected an OpenPose object with a 'people' list")
     people = []
@@ -117,6 +125,7 @@ def read_openpose_people(path: str | os.PathLike) -> list[Keypoints2D]:
         if not isinstance(person, dict):
             raise InputError(path, f"people[{index}] is not an object")
         parts = {name: _parse_part(path, person, index, name) for name in _PARTS}
+        check_keypoint_values({f"people[{index}].{_PARTS[n][0]}": v for n, v in parts.items()}, path)
         gender = person.get("gender_gt", person.get("gender_pd"))
         people.append(
             Keypoints2D(**parts, path=str(path), person_index=index, gender=gender if isinstance(gender, str) else None)
@@ -128,20 +137,26 @@ def select_person(people: list[Keypoints2D], person: str | int = "max_conf", pat
     """Pick one person by the rule in the module docstring.
 
     Raises:
-        NoPersonError naming ``path`` if no usable person; InputError for a bad ``person``.
+        NoPersonError naming ``path`` if no usable person (module docstring); InputError
+        for a bad ``person``.
     """
-    usable = [p for p in people if np.any(p.body[:, 2] > 0)]
+    reasons = [degenerate_reason(p.body) for p in people]
+    usable = [p for p, why in zip(people, reasons) if why is None]
     if isinstance(person, (int, np.integer)) and not isinstance(person, bool):
         if not 0 <= person < len(people):
             raise NoPersonError(path, f"person {person} requested but the file holds {len(people)} people")
-        chosen = people[person]
-        if not np.any(chosen.body[:, 2] > 0):
-            raise NoPersonError(path, f"person {person} has all-zero body confidence")
-        return chosen
+        if reasons[person] is not None:
+            raise NoPersonError(path, f"person {person} is not usable ({reasons[person]})")
+        return people[person]
     if person not in ("first", "max_conf"):
         raise InputError(path, f"unknown person rule {person!r}; use 'first', 'max_conf' or an index")
     if not usable:
-        what = "no people" if not people else f"{len(people)} people, all with zero body confidence"
+        if not people:
+            what = "no people"
+        elif all(r == "all-zero body confidence" for r in reasons):
+            what = f"{len(people)} people, all with zero body confidence"
+        else:
+            what = f"{len(people)} people: " + "; ".join(f"people[{i}]: {r}" for i, r in enumerate(reasons))
         raise NoPersonError(path, f"no usable person ({what})")
     if person == "first":
         return usable[0]

@@ -175,35 +175,76 @@ def write_frame_result(
     return True
 
 
+# A PROX result npz is ~0.5 MB (10,475 SMPL-X vertices); 1 GiB only stops absurd files.
+MAX_RESULT_BYTES = 1024 * 1024 * 1024
+
+
+def _scalar(path: Path, arrays: dict, key: str, kind: type, default):
+    """A 0-d (or 1-element) array as ``kind``; InputError naming ``path`` otherwise."""
+    if key not in arrays:
+        return default
+    arr = arrays[key]
+    if arr.size != 1:
+        raise InputError(path, f"{key!r} must be a single value, got shape {arr.shape}")
+    try:
+        return kind(arr.reshape(()).item()) if kind is not str else str(arr.reshape(()))
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(path, f"{key!r} is not a {kind.__name__}: {arr.reshape(())!r}") from None
+
+
+def _check_points(path: Path, arrays: dict, key: str) -> np.ndarray:
+    arr = arrays[key]
+    if arr.ndim != 2 or arr.shape[1] != 3 or arr.dtype.kind not in "iuf":
+        raise InputError(path, f"{key!r} must be a numeric (n, 3) array, got {arr.dtype} with shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise InputError(path, f"{key!r} holds NaN or infinite values")
+    return arr
+
+
 def read_frame_result(path_or_out: str | os.PathLike, rec: str | None = None, frame: str | None = None,
                       person: int = 0, with_pkl: bool = True) -> FrameResult:
     """Read a FrameResult from an npz path, or from ``(out, rec, frame)``.
 
     Raises:
-        InputError naming the file if missing, unreadable, or lacking required keys.
+        InputError naming the file if missing, larger than 1 GiB, unreadable (any decoder
+        exception), lacking required keys, with ``vertices``/``joints``/``keypoints`` not
+        finite numeric (n, 3) arrays, ``faces`` not (F, 3) indices into the vertices, or
+        non-scalar ``model``/``solver_status``/``iterations``/``time``.
     """
     path = Path(path_or_out) if rec is None else result_path(path_or_out, rec, frame, person)
     if not path.is_file():
         raise InputError(path, "result file not found")
+    from prox_drake.io.jsonio import check_file_size
+
+    check_file_size(path, MAX_RESULT_BYTES, "result file")
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {key: data[key] for key in data.files}
-    except Exception as exc:  # zipfile/ValueError/OSError: all mean a broken file
-        raise InputError(path, f"cannot read result npz ({exc})") from None
+    except Exception as exc:  # zipfile/ValueError/OSError/EOFError/MemoryError: all mean a broken file
+        raise InputError(path, f"cannot read result npz ({type(exc).__name__}: {exc})") from None
     for key in ("vertices", "joints", "keypoints"):
         if key not in arrays:
             raise InputError(path, f"missing array {key!r}")
+        _check_points(path, arrays, key)
+    faces = arrays.get("faces")
+    if faces is not None:
+        if faces.ndim != 2 or faces.shape[1] != 3 or faces.dtype.kind not in "iu":
+            raise InputError(path, f"'faces' must be an integer (F, 3) array, got {faces.dtype} with shape {faces.shape}")
+        if faces.size and (faces.min() < 0 or faces.max() >= len(arrays["vertices"])):
+            raise InputError(path, f"'faces' index outside the {len(arrays['vertices'])} vertices")
     result = FrameResult(
         vertices=arrays["vertices"],
         joints=arrays["joints"],
         keypoints=arrays["keypoints"],
         params={k[len("param_"):]: v for k, v in arrays.items() if k.startswith("param_")},
-        model=str(arrays["model"]) if "model" in arrays else "",
-        status=str(arrays["solver_status"]) if "solver_status" in arrays else "",
-        iterations=int(arrays["iterations"]) if "iterations" in arrays else 0,
-        time=float(arrays["time"]) if "time" in arrays else 0.0,
-        faces=arrays.get("faces"),
-        metadata={k[len("meta_"):]: _meta_from_array(v) for k, v in arrays.items() if k.startswith("meta_")},
+        model=_scalar(path, arrays, "model", str, ""),
+        status=_scalar(path, arrays, "solver_status", str, ""),
+        iterations=_scalar(path, arrays, "iterations", int, 0),
+        time=_scalar(path, arrays, "time", float, 0.0),
+        faces=faces,
+        # Only 0-d arrays become Python scalars (.item() of a longer array would raise).
+        metadata={k[len("meta_"):]: _meta_from_array(v) if v.ndim == 0 else v
+                  for k, v in arrays.items() if k.startswith("meta_")},
     )
     pkl = path.with_suffix(".pkl")
     if with_pkl and pkl.is_file():

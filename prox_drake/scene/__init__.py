@@ -51,11 +51,16 @@ class Scene:
         Uses PROX's ``<sdf_dir>/<scene_name>.json`` + ``_sdf.npy`` when ``sdf_dir`` is given and
         the json exists; otherwise builds the grid (``dim``, ``padding``) or takes it from the
         cache.  ``scene_name`` defaults to the mesh file stem.
+
+        Raises:
+            SceneError naming the file: see :func:`load_scene_mesh`, :meth:`SDFGrid.load_prox`,
+            and :meth:`SDFGrid.check_matches_mesh` (a PROX grid must cover and fit the scan).
         """
         mesh = load_scene_mesh(mesh_path)
         name = scene_name or Path(mesh_path).stem
         if sdf_dir is not None and (Path(sdf_dir) / f"{name}.json").is_file():
             sdf = SDFGrid.load_prox(sdf_dir, name)
+            sdf.check_matches_mesh(mesh, Path(sdf_dir) / f"{name}.json")
         else:
             sdf = SDFGrid.from_mesh(mesh, dim=dim, padding=padding, progress=progress, cache=True)
         return cls(name, mesh, sdf, SceneSurface(mesh))

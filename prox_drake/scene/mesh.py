@@ -10,6 +10,15 @@ import trimesh
 
 from ..errors import SceneError
 
+# PROX's largest scans are ~100 MB binary PLY with < 2 M triangles.  Past 2 GiB / 20 M
+# triangles the SDF build and the exact surface queries would take hours, so such a file
+# is refused up front rather than ground through.
+MAX_MESH_BYTES = 2 * 1024**3
+MAX_FACES = 20_000_000
+# Scans are in metres; a vertex 10 km from the origin means other units (or garbage), and
+# squared distances of 1e300-sized coordinates overflow.
+MAX_COORD_M = 1e4
+
 
 def load_scene_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
     """Load a scene mesh (``.ply``, ``.obj``, anything trimesh reads) as one triangle mesh.
@@ -19,21 +28,27 @@ def load_scene_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
     (metres).  ``mesh.metadata["file_path"]`` holds the path, for error messages downstream.
 
     Raises:
-        SceneError: the file is missing or unreadable, has no triangles, has non-finite
-            vertices, out-of-range face indices or zero total area.
+        SceneError: the file is missing, larger than MAX_MESH_BYTES, unreadable (any parser
+            exception), has no triangles or more than MAX_FACES, non-finite vertices,
+            out-of-range face indices or zero total area.
     """
     path = Path(path)
     if not path.is_file():
         raise SceneError(path, "scene mesh file not found")
+    size = path.stat().st_size
+    if size > MAX_MESH_BYTES:
+        raise SceneError(path, f"scene mesh is {size} bytes, more than the {MAX_MESH_BYTES}-byte limit")
     try:
         loaded = trimesh.load(path, process=False, force="mesh")
-    except Exception as exc:  # trimesh raises many types for unreadable files
+        if isinstance(loaded, trimesh.Scene):  # force="mesh" returns an empty Scene for empty files
+            geoms = [g for g in loaded.geometry.values() if isinstance(g, trimesh.Trimesh)]
+            loaded = trimesh.util.concatenate(geoms) if geoms else trimesh.Trimesh()
+    except Exception as exc:  # trimesh raises many types for unreadable files (and MemoryError)
         raise SceneError(path, f"cannot read mesh ({type(exc).__name__}: {exc})") from exc
-    if isinstance(loaded, trimesh.Scene):  # force="mesh" returns an empty Scene for empty files
-        geoms = [g for g in loaded.geometry.values() if isinstance(g, trimesh.Trimesh)]
-        loaded = trimesh.util.concatenate(geoms) if geoms else trimesh.Trimesh()
     if not isinstance(loaded, trimesh.Trimesh):
         raise SceneError(path, f"not a triangle mesh (got {type(loaded).__name__})")
+    if len(loaded.faces) > MAX_FACES:
+        raise SceneError(path, f"scene mesh has {len(loaded.faces)} triangles, more than {MAX_FACES}; decimate it first")
     loaded.metadata["file_path"] = str(path)
     validate_mesh(loaded, path)
     return loaded
@@ -45,7 +60,8 @@ def validate_mesh(mesh: trimesh.Trimesh, path: str | os.PathLike | None = None) 
     ``path`` names the file in errors (default: ``mesh.metadata["file_path"]`` if present).
 
     Raises:
-        SceneError: no vertices/faces, non-finite vertices, bad face indices, zero area.
+        SceneError: no vertices/faces, non-finite vertices or farther than MAX_COORD_M from the
+            origin, bad face indices, zero area.
     """
     if path is None:
         path = mesh_path(mesh)
@@ -60,7 +76,14 @@ def validate_mesh(mesh: trimesh.Trimesh, path: str | os.PathLike | None = None) 
         raise SceneError(path, f"mesh has {bad} vertices with NaN or infinite coordinates")
     if F.min() < 0 or F.max() >= len(V):
         raise SceneError(path, "face indices out of range")
-    if not float(mesh.area) > 0.0:
+    if np.abs(V).max() > MAX_COORD_M:
+        raise SceneError(path, f"mesh has vertices {np.abs(V).max():.3g} m from the origin (> {MAX_COORD_M:g} m); "
+                               "coordinates must be metres")
+    try:
+        area = float(mesh.area)
+    except Exception as exc:  # overflow in the cross products of huge coordinates
+        raise SceneError(path, f"cannot compute the mesh area ({type(exc).__name__}: {exc})") from None
+    if not area > 0.0:
         raise SceneError(path, "mesh has zero surface area (all triangles degenerate)")
     return mesh
 

@@ -25,8 +25,13 @@ import numpy as np
 import trimesh
 
 from ..errors import InputError, SceneError
+from ..io.jsonio import check_file_size, load_json
 from ..paths import atomic_save_npy, atomic_write_json, cache_dir
 from .mesh import mesh_hash, mesh_path, validate_mesh
+
+# PROX's grids are 256^3 float32 (64 MiB); 1024^3 float64 (8 GiB) is the largest read.
+MAX_SDF_DIM = 1024
+_NPY_HEADER_SLACK = 64 * 1024  # npy header + alignment padding
 
 BUILD_VERSION = "adaptive-pseudonormal-v2"  # part of the cache key; bump when values change
 
@@ -176,38 +181,80 @@ class SDFGrid:
             raise SceneError(jpath, "SDF json file not found")
         if not npath.is_file():
             raise SceneError(npath, "SDF array file not found")
-        try:
-            meta = json.loads(jpath.read_text())
-        except (OSError, ValueError) as exc:
-            raise SceneError(jpath, f"cannot read SDF json ({exc})") from exc
+        meta = load_json(jpath, "SDF json file", max_bytes=1024 * 1024, error=SceneError)
         if not isinstance(meta, dict) or not {"min", "max", "dim"} <= set(meta):
             raise SceneError(jpath, "SDF json must hold keys 'min', 'max' and 'dim'")
         try:
             bmin = np.asarray(meta["min"], dtype=np.float64).reshape(3)
             bmax = np.asarray(meta["max"], dtype=np.float64).reshape(3)
             dim_f = float(meta["dim"])
-        except (TypeError, ValueError) as exc:
-            raise SceneError(jpath, f"'min'/'max' must be 3 numbers and 'dim' an integer ({exc})") from exc
-        if dim_f != int(dim_f) or dim_f < 2:
-            raise SceneError(jpath, f"'dim' must be an integer >= 2, got {meta['dim']!r}")
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise SceneError(jpath, f"'min'/'max' must be 3 numbers and 'dim' an integer ({exc})") from None
+        if not (np.isfinite(dim_f) and dim_f == int(dim_f) and 2 <= dim_f <= MAX_SDF_DIM):
+            raise SceneError(jpath, f"'dim' must be an integer in 2..{MAX_SDF_DIM}, got {meta['dim']!r}")
         dim = int(dim_f)
         if not (bmax > bmin).all():
             raise SceneError(jpath, f"degenerate SDF bounding box: min={bmin.tolist()}, max={bmax.tolist()}")
+        # Bound the file by what dim allows (float64 at most), so a bogus header cannot make
+        # np.load allocate gigabytes; any decoder exception is the file's fault.
+        check_file_size(npath, 8 * dim**3 + _NPY_HEADER_SLACK, f"SDF array file (dim={dim} from {jpath.name})",
+                        SceneError)
         try:
             arr = np.load(npath, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise SceneError(npath, f"cannot read SDF array ({exc})") from exc
+        except Exception as exc:  # OSError/ValueError/EOFError/MemoryError/...
+            raise SceneError(npath, f"cannot read SDF array ({type(exc).__name__}: {exc})") from None
+        if not isinstance(arr, np.ndarray):
+            raise SceneError(npath, f"not an .npy array (got {type(arr).__name__})")
         if arr.size != dim**3 or arr.ndim not in (1, 3) or (arr.ndim == 3 and arr.shape != (dim, dim, dim)):
             raise SceneError(
                 npath,
                 f"SDF array shape {arr.shape} does not match dim={dim} from {jpath.name} (want {(dim,) * 3} or flat)",
             )
-        if not np.issubdtype(arr.dtype, np.number):
+        if arr.dtype.kind not in "iuf":
             raise SceneError(npath, f"SDF array has non-numeric dtype {arr.dtype}")
-        arr = arr.reshape(dim, dim, dim).astype(np.float32)
+        with np.errstate(over="ignore"):  # float64 beyond float32's range -> inf, rejected next
+            arr = arr.reshape(dim, dim, dim).astype(np.float32)
         if not np.isfinite(arr).all():
-            raise SceneError(npath, "SDF array contains NaN or infinite values")
+            raise SceneError(npath, "SDF array contains NaN or infinite values (or values beyond float32)")
         return cls(arr, bmin, bmax, source=npath)
+
+    def check_matches_mesh(self, mesh: trimesh.Trimesh, json_path: str | os.PathLike | None = None,
+                           samples: int = 2000) -> None:
+        """Check that this grid is the SDF of ``mesh`` (both W, metres); SceneError otherwise.
+
+        1. The mesh's bounding box must lie inside the grid's box, up to ``max(voxel, 5 cm)``
+           per axis: outside the box the query only extrapolates, so a grid shifted off its
+           scan gives smooth nonsense (issue #20: 10 m off ran 142 s per frame to a wrong pose).
+           The error names ``json_path`` (the file holding the box), else :attr:`source`.
+        2. At up to ``samples`` vertices (evenly spaced indices) the median |d| must be at
+           most 1.5 voxel diagonals + 1 cm.  A correct grid's trilinear value at a surface
+           point is within one voxel diagonal of 0 (d is 1-Lipschitz) plus the builder's
+           tolerance (half a diagonal); a grid of another scene, or one shifted by less than
+           its padding, fails this.  The median keeps a few stray vertices from deciding.
+        """
+        V = np.asarray(mesh.vertices, dtype=np.float64)
+        where = mesh_path(mesh) or "the scene mesh"
+        name = str(json_path) if json_path is not None else self.source
+        lo, hi = V.min(axis=0), V.max(axis=0)
+        slack = np.maximum(self.voxel_size, 0.05)
+        below, above = self.bbox_min - slack - lo, hi - (self.bbox_max + slack)
+        if (below > 0).any() or (above > 0).any():
+            raise SceneError(
+                name,
+                f"SDF box {np.round(self.bbox_min, 3).tolist()}..{np.round(self.bbox_max, 3).tolist()} does not cover "
+                f"the scan {where} (bounds {np.round(lo, 3).tolist()}..{np.round(hi, 3).tolist()}, sticking out by up "
+                f"to {max(below.max(), above.max()):.3g} m beyond a {slack.max():.3g} m tolerance); "
+                "is this the SDF of this scene?",
+            )
+        idx = np.unique(np.linspace(0, len(V) - 1, min(samples, len(V))).astype(np.int64))
+        med = float(np.median(np.abs(self.query(V[idx]))))
+        limit = 1.5 * float(np.linalg.norm(self.voxel_size)) + 0.01
+        if med > limit:
+            raise SceneError(
+                self.source,
+                f"the SDF is not zero on the scan {where}: median |d| at {len(idx)} scan vertices is {med:.3g} m "
+                f"(> {limit:.3g} m, 1.5 voxel diagonals + 1 cm); is this the SDF of this scene?",
+            )
 
     def save_prox(self, sdf_dir: str | os.PathLike, scene_name: str) -> tuple[Path, Path]:
         """Write ``<sdf_dir>/<scene>.json`` and ``<sdf_dir>/<scene>_sdf.npy`` (float32 (D,D,D)) atomically.
