@@ -10,12 +10,11 @@ from __future__ import annotations
 
 import io
 import json
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -27,8 +26,13 @@ from prox_drake.io.keypoints import read_openpose_people
 from prox_drake.io.results import read_frame_result
 from prox_drake.scene import SDFGrid
 
-FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-_DIR = Path(tempfile.mkdtemp(prefix="prox_drake_fuzz_"))
+FUZZ = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+@pytest.fixture(scope="module")
+def fuzz_dir(tmp_path_factory) -> Path:
+    """One folder for the module (hypothesis reruns a test body many times per fixture call)."""
+    return tmp_path_factory.mktemp("fuzz")
 
 # ------------------------------------------------------------------------------ strategies
 numbers = st.one_of(
@@ -87,8 +91,8 @@ def json_files(valid: dict | list, keys: list[str]):
     return st.one_of(nasty_text, json_values.map(_dumps), edits.map(mutate))
 
 
-def _write(name: str, data: bytes) -> Path:
-    path = _DIR / name
+def _write(folder: Path, name: str, data: bytes) -> Path:
+    path = folder / name
     path.write_bytes(data)
     return path
 
@@ -121,8 +125,8 @@ def person_files():
 
 @FUZZ
 @given(person_files())
-def test_keypoint_reader_never_crashes(data):
-    path = _write("s001_frame_00001__00.00.00.033_keypoints.json", data)
+def test_keypoint_reader_never_crashes(fuzz_dir, data):
+    path = _write(fuzz_dir, "s001_frame_00001__00.00.00.033_keypoints.json", data)
     people = _expect_result_or_input_error(read_openpose_people, path)
     for p in people or []:
         for arr, n in ((p.body, 25), (p.left_hand, 21), (p.right_hand, 21), (p.face, 70)):
@@ -138,8 +142,8 @@ VALID_CALIB = {"c": [CX, CY], "f": [FX, FY], "k": [0.0] * 5, "camera_mtx": [[FX,
 
 @FUZZ
 @given(json_files(VALID_CALIB, list(VALID_CALIB)))
-def test_calibration_reader_never_crashes(data):
-    path = _write("Color.json", data)
+def test_calibration_reader_never_crashes(fuzz_dir, data):
+    path = _write(fuzz_dir, "Color.json", data)
     calib = _expect_result_or_input_error(read_calibration, path)
     if calib is not None:
         assert 0 < calib.fx <= 4e5 and 0 < calib.fy <= 4e5
@@ -155,8 +159,8 @@ def cam2world_files():
 
 @FUZZ
 @given(cam2world_files())
-def test_cam2world_reader_never_crashes(data):
-    path = _write("N3Office.json", data)
+def test_cam2world_reader_never_crashes(fuzz_dir, data):
+    path = _write(fuzz_dir, "N3Office.json", data)
     X = _expect_result_or_input_error(read_cam2world, path)
     if X is not None:
         assert X.shape == (4, 4) and np.isfinite(X).all() and np.linalg.norm(X[:3, 3]) <= 1000.0
@@ -165,8 +169,8 @@ def test_cam2world_reader_never_crashes(data):
 
 @FUZZ
 @given(st.one_of(json_files({"verts_ind": [1, 2, 3]}, ["verts_ind"]), flat_numbers.map(_dumps)))
-def test_body_segment_reader_never_crashes(data):
-    path = _write("L_Leg.json", data)
+def test_body_segment_reader_never_crashes(fuzz_dir, data):
+    path = _write(fuzz_dir, "L_Leg.json", data)
     ids = _expect_result_or_input_error(read_body_segment, path)
     if ids is not None:
         assert ids.ndim == 1 and ids.dtype == np.int64 and (ids >= 0).all()
@@ -179,13 +183,35 @@ shapes = st.one_of(st.just(()), st.sampled_from([(5, 3), (3,), (1,), (0, 3), (2,
 arrays = st.tuples(dtypes, shapes).flatmap(lambda ds: hnp.arrays(ds[0], ds[1]))
 
 
+VALID_POINTS = {"vertices": np.zeros((5, 3)), "joints": np.ones((2, 3)), "keypoints": np.zeros((25, 3))}
+
+
+def _npz(**arrays) -> bytes:
+    buffer = io.BytesIO()
+    np.savez(buffer, **{**VALID_POINTS, **arrays})
+    return buffer.getvalue()
+
+
+# Pinned examples: the cases the unbounded readers crashed on (found by this fuzzing).
+STRING_VERTICES = _npz(vertices=np.full((5, 3), "a"))
+NAN_VERTICES = _npz(vertices=np.full((5, 3), np.nan))
+
+
 def npz_bytes(keys: list[str]):
+    """Raw bytes, archives of random arrays under the format's keys, a valid archive with one
+    or two arrays replaced (wrong dtype / shape / NaN), and corrupted / truncated archives."""
+
     def build(items):
         buffer = io.BytesIO()
         np.savez(buffer, **dict(items))
         return buffer.getvalue()
 
-    archive = st.lists(st.tuples(st.sampled_from(keys), arrays), max_size=len(keys) + 2).map(build)
+    random_archive = st.lists(st.tuples(st.sampled_from(keys), arrays), max_size=len(keys) + 2).map(build)
+    # Right (n, 3) shapes with any dtype (strings, complex, NaN-filled floats ...).
+    points_like = st.tuples(dtypes, st.sampled_from([(5, 3), (25, 3), (2, 3)])).flatmap(lambda ds: hnp.arrays(*ds))
+    near_valid = st.lists(st.tuples(st.sampled_from(keys), st.one_of(arrays, points_like)), min_size=1, max_size=2).map(
+        lambda items: build({**VALID_POINTS, **dict(items)}.items()))
+    archive = st.one_of(random_archive, near_valid)
 
     def corrupt(args):
         data, pos, byte, cut = args
@@ -204,8 +230,13 @@ RESULT_KEYS = ["vertices", "joints", "keypoints", "faces", "model", "solver_stat
 
 @FUZZ
 @given(npz_bytes(RESULT_KEYS))
-def test_result_reader_never_crashes(data):
-    path = _write("000.npz", data)
+@example(STRING_VERTICES)
+@example(NAN_VERTICES)
+@example(_npz(iterations=np.arange(3)))
+@example(_npz(meta_x=np.arange(3)))
+@example(_npz(faces=np.array([[0, 1, 9]])))
+def test_result_reader_never_crashes(fuzz_dir, data):
+    path = _write(fuzz_dir, "000.npz", data)
     result = _expect_result_or_input_error(read_frame_result, path)
     if result is not None:
         for arr in (result.vertices, result.joints, result.keypoints):
@@ -217,8 +248,10 @@ def test_result_reader_never_crashes(data):
 
 @FUZZ
 @given(npz_bytes(["vertices", "joints", "keypoints", "contact", "model"]))
-def test_ground_truth_reader_never_crashes(data):
-    path = _write("s001_frame_00001__00.00.00.033.npz", data)
+@example(STRING_VERTICES)
+@example(_npz(contact=np.full(5, "x")))
+def test_ground_truth_reader_never_crashes(fuzz_dir, data):
+    path = _write(fuzz_dir, "s001_frame_00001__00.00.00.033.npz", data)
     gt = _expect_result_or_input_error(read_ground_truth, path)
     if gt is not None:
         assert gt.vertices.ndim == 2 and np.isfinite(gt.vertices).all() and np.isfinite(gt.joints).all()
@@ -240,11 +273,11 @@ SDF_META = {"min": [-1.0, -1.0, -1.0], "max": [1.0, 1.0, 1.0], "dim": 4}
 
 @FUZZ
 @given(json_files(SDF_META, list(SDF_META)), npy_bytes())
-def test_sdf_reader_never_crashes(meta, values):
-    _write("Room.json", meta)
-    _write("Room_sdf.npy", values)
+def test_sdf_reader_never_crashes(fuzz_dir, meta, values):
+    _write(fuzz_dir, "Room.json", meta)
+    _write(fuzz_dir, "Room_sdf.npy", values)
     try:
-        grid = SDFGrid.load_prox(_DIR, "Room")
+        grid = SDFGrid.load_prox(fuzz_dir, "Room")
     except InputError as exc:  # SceneError is an InputError
         assert Path(exc.path).name in ("Room.json", "Room_sdf.npy")
         return
@@ -252,11 +285,11 @@ def test_sdf_reader_never_crashes(meta, values):
     assert (grid.bbox_max > grid.bbox_min).all()
 
 
-def test_deep_nesting_is_fast_and_named():
+def test_deep_nesting_is_fast_and_named(fuzz_dir):
     """The issue's case: 100,000-deep JSON is an InputError in milliseconds, not a RecursionError."""
     import time
 
-    path = _write("deep_keypoints.json", deep_nesting(100_000))
+    path = _write(fuzz_dir, "deep_keypoints.json", deep_nesting(100_000))
     start = time.perf_counter()
     with pytest.raises(InputError, match="nested 100000 levels deep") as info:
         read_openpose_people(path)

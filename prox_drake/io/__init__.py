@@ -3,7 +3,9 @@
 Modules: ``calibration`` (Color/IR.json, cam2world), ``keypoints`` (OpenPose JSON),
 ``images`` (Color/Depth/mask png/jpg with PROX's horizontal flip), ``depth`` (depth ->
 points in the colour frame C), ``dataset`` (``ProxDataset``), ``results`` (PROX output
-layout, ``FrameResult``), ``ground_truth`` (evaluation ground truth).
+layout, ``FrameResult``), ``ground_truth`` (evaluation ground truth), ``jsonio`` (the one
+bounded JSON reader: size, nesting depth, finite numbers), ``validate`` (pre-fit
+plausibility checks of intrinsics, keypoints, cam2world, image sizes, with their bounds).
 No pydrake here: plain numpy/OpenCV/trimesh.
 """
 

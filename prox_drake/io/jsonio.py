@@ -131,10 +131,10 @@ def load_json(
         raise error(path, f"not valid JSON (not UTF-8: {exc})") from None
     depth = json_depth(data)
     if depth > max_depth:
-        raise error(path, f"not valid JSON for a {what}: nested {depth} levels deep (limit {max_depth})")
+        raise error(path, f"not valid JSON here: nested {depth} levels deep (limit {max_depth})")
     try:
         return json.loads(text, parse_constant=_reject_constant, parse_int=_parse_int, parse_float=_parse_float)
     except RecursionError:  # cannot happen after the depth scan; kept so no input can escape as one
-        raise error(path, f"not valid JSON for a {what}: nested too deeply") from None
+        raise error(path, "not valid JSON here: nested too deeply") from None
     except ValueError as exc:  # JSONDecodeError and the hooks' errors
         raise error(path, f"not valid JSON ({exc})") from None
