@@ -169,6 +169,7 @@ def test_cam2world_reader_never_crashes(fuzz_dir, data):
 
 @FUZZ
 @given(st.one_of(json_files({"verts_ind": [1, 2, 3]}, ["verts_ind"]), flat_numbers.map(_dumps)))
+@example(b'{"verts_ind": [9223372036854775296]}')  # found by fuzzing: wrapped to a negative int64 id
 def test_body_segment_reader_never_crashes(fuzz_dir, data):
     path = _write(fuzz_dir, "L_Leg.json", data)
     ids = _expect_result_or_input_error(read_body_segment, path)

@@ -306,8 +306,10 @@ def read_body_segment(path: str | os.PathLike) -> np.ndarray:
         arr = np.asarray(ids, dtype=float)
     except (TypeError, ValueError, OverflowError):
         arr = None
-    if arr is None or arr.ndim != 1 or not np.all(np.isfinite(arr)) or np.any(arr < 0) or np.any(arr != np.round(arr)):
-        raise InputError(path, "expected a list of non-negative integer vertex ids (or {'verts_ind': [...]})")
+    # Upper bound: ids >= 2**63 would wrap negative in int64; a body model has ~1e4-1e5 vertices.
+    if (arr is None or arr.ndim != 1 or not np.all(np.isfinite(arr)) or np.any(arr < 0) or np.any(arr >= 2**31)
+            or np.any(arr != np.round(arr))):
+        raise InputError(path, "expected a list of integer vertex ids in 0..2**31-1 (or {'verts_ind': [...]})")
     # De-duplicate, as PROX does per part, keeping first-occurrence order.
     _, first = np.unique(arr.astype(np.int64), return_index=True)
     return arr.astype(np.int64)[np.sort(first)]

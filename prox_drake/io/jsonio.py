@@ -53,27 +53,29 @@ def check_file_size(path: str | os.PathLike, max_bytes: int, what: str, error: t
 def json_depth(data: bytes) -> int:
     """Maximum nesting depth of brackets ``[ {`` outside string literals in UTF-8 JSON ``data``.
 
-    Vectorised (numpy cumulative sums), so it needs no recursion and is linear in the size.
-    A quote is escaped if an odd run of backslashes precedes it; bytes between unescaped
-    quotes are string content.  ASCII bytes never occur inside multi-byte UTF-8 sequences,
-    so scanning bytes is exact.  Unbalanced input (invalid JSON anyway) gives some depth;
-    the decoder then reports the real syntax error.
+    Vectorised (numpy on the positions of quotes, backslashes and brackets), so it needs no
+    recursion, is linear in the size and allocates little beyond one byte per input byte.
+    A quote is escaped if an odd run of backslashes ends right before it; a bracket is inside
+    a string if an odd number of unescaped quotes precede it.  ASCII bytes never occur inside
+    multi-byte UTF-8 sequences, so scanning bytes is exact.  Unbalanced input (invalid JSON
+    anyway) gives some depth; the decoder then reports the real syntax error.
     """
     b = np.frombuffer(data, dtype=np.uint8)
-    if len(b) == 0:
+    quotes = np.flatnonzero(b == ord('"'))
+    slashes = np.flatnonzero(b == ord("\\"))
+    if len(quotes) and len(slashes):
+        brk = np.flatnonzero(np.diff(slashes) != 1)
+        starts = slashes[np.r_[0, brk + 1]]
+        ends = slashes[np.r_[brk, len(slashes) - 1]]  # inclusive run ends
+        k = np.minimum(np.searchsorted(ends, quotes - 1), len(ends) - 1)
+        escaped = (ends[k] == quotes - 1) & ((ends[k] - starts[k] + 1) % 2 == 1)
+        quotes = quotes[~escaped]
+    step = _OPEN[b]
+    brackets = np.flatnonzero(step)
+    outside = np.searchsorted(quotes, brackets) % 2 == 0  # even number of quotes before it
+    if not outside.any():
         return 0
-    idx = np.arange(len(b))
-    not_bs = b != ord("\\")
-    # For each i, the index of the last non-backslash byte at or before i.
-    last_plain = np.maximum.accumulate(np.where(not_bs, idx, -1))
-    # Backslashes immediately before i: (i - 1) - last_plain[i - 1].
-    run_before = np.zeros(len(b), dtype=np.int64)
-    run_before[1:] = (idx[1:] - 1) - last_plain[:-1]
-    quote = (b == ord('"')) & (run_before % 2 == 0)
-    in_string = (np.cumsum(quote) % 2 == 1) | quote  # opening quote .. byte before closing quote
-    step = _OPEN[b].astype(np.int64)
-    step[in_string] = 0
-    return int(max(0, np.cumsum(step).max()))
+    return int(max(0, np.cumsum(step[brackets[outside]], dtype=np.int64).max()))
 
 
 def _reject_constant(token: str):

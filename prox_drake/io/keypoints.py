@@ -8,7 +8,7 @@ Person selection when a file holds several people (``person=``):
 
 * ``"max_conf"`` (default): the person with the highest summed BODY_25 confidence;
   ties go to the earlier person.  More robust than PROX, which takes the first.
-* ``"first"``: the first person with any non-zero body confidence (PROX/SMPLify-X order).
+* ``"first"``: the first usable person (below; PROX/SMPLify-X order).
 * an ``int``: that index in ``people``.
 
 Only *usable* people are candidates for ``"first"``/``"max_conf"``: some non-zero body
