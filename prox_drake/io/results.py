@@ -304,9 +304,12 @@ class _NumpyOnlyUnpickler(pickle.Unpickler):
 
 def read_prox_pkl(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """Read a PROX result pkl (ours, or PROX's/MoSh's) safely: only numpy arrays allowed."""
+    from prox_drake.io.jsonio import check_file_size
+
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "pkl file not found")
+    check_file_size(path, MAX_RESULT_BYTES, "pkl file")  # read whole into memory: bound it first
     try:
         with open(path, "rb") as handle:
             data = _NumpyOnlyUnpickler(io.BytesIO(handle.read()), encoding="latin1").load()
