@@ -70,7 +70,18 @@ def frame_data(dataset: ProxDataset, rec: str, frame: str, camera, scene, config
                      depth_points_W=depth, name=str(kp.path))
 
 
-def to_result(model: BodyModel, fit: FrameFit) -> FrameResult:
+def prox_params_of(model: BodyModel, params, camera=None) -> dict | None:
+    """PROX's ``000.pkl`` dict for SMPL-X bodies (C frame if ``camera``), None for other models."""
+    if model.name != "smplx":
+        return None
+    from prox_drake.io.prox_params import smplx_prox_params
+
+    return smplx_prox_params(model, params, None if camera is None else camera.X_WC)
+
+
+def to_result(model: BodyModel, fit: FrameFit, camera=None) -> FrameResult:
+    """The FrameResult of a fit; SMPL-X bodies also get PROX's pkl parameters (in the colour
+    camera frame when ``camera`` is given, as PROX writes them: ``io.prox_params``)."""
     out = model.forward(fit.params)
     summary = fit.summary()
     return FrameResult(
@@ -78,6 +89,7 @@ def to_result(model: BodyModel, fit: FrameFit) -> FrameResult:
         keypoints=out.keypoints.astype(np.float32), params=fit.params.as_dict(), model=model.name,
         status="; ".join(f"{s['stage']}: {s['status']}" for s in summary["stages"]),
         iterations=fit.iterations, time=fit.time, faces=model.faces,
+        prox_params=prox_params_of(model, fit.params, camera),
         # Per stage: solver, status, iterations, time, cost per term, largest violation, violated
         # bindings by name (JSON, since result metadata holds scalars and strings only).
         metadata={"success": bool(fit.success), "max_violation": float(fit.max_violation),
@@ -113,7 +125,7 @@ def fit_recording(dataset: ProxDataset, rec: str, model: BodyModel, config: FitC
             summary.failed.append((frame, str(exc)))
             bar.write(f"skipped {frame}: {exc}")
             continue
-        write_frame_result(out, rec, frame, to_result(model, fit), overwrite=True)
+        write_frame_result(out, rec, frame, to_result(model, fit, camera), overwrite=True)
         summary.fitted.append(frame)
         summary.times.append(time.perf_counter() - t0)
         bar.set_postfix(s_per_frame=f"{np.median(summary.times):.2f}", ok=f"{fit.success}")

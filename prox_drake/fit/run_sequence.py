@@ -28,7 +28,7 @@ import numpy as np
 from prox_drake.body import BodyModel, BodyParams
 from prox_drake.errors import InputError
 from prox_drake.fit.frame import FrameData
-from prox_drake.fit.run import RecordingSummary, frame_data, load_scene_for, select_frames
+from prox_drake.fit.run import RecordingSummary, frame_data, load_scene_for, prox_params_of, select_frames
 from prox_drake.fit.sequence import (
     SequenceConfig,
     fit_window_candidates,
@@ -83,7 +83,7 @@ def _load(dataset: ProxDataset, rec: str, frame: str, camera, scene, config: Seq
 
 
 def _to_result(model: BodyModel, params: BodyParams, report, window: tuple[int, int], bridged: str,
-               seconds: float) -> FrameResult:
+               seconds: float, camera=None) -> FrameResult:
     out = model.forward(params)
     stage = {"stage": f"sequence window {window[0]}:{window[1]}", "solver": report.solver, "status": report.status,
              "success": bool(report.success), "iterations": report.iterations, "time": report.time,
@@ -95,6 +95,7 @@ def _to_result(model: BodyModel, params: BodyParams, report, window: tuple[int, 
         vertices=out.vertices.astype(np.float32), joints=out.joints.astype(np.float32),
         keypoints=out.keypoints.astype(np.float32), params=params.as_dict(), model=model.name,
         status=f"{stage['stage']}: {report.status}", iterations=report.iterations, time=seconds, faces=model.faces,
+        prox_params=prox_params_of(model, params, camera),
         metadata={"success": bool(report.success), "max_violation": float(report.max_violation),
                   "orientation": "sequence", "solver": report.solver, "sequence": True,
                   "window": f"{window[0]}:{window[1]}", "bridged": bool(bridged), "bridge_reason": bridged,
@@ -197,7 +198,8 @@ def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, con
         seconds = (time.perf_counter() - t0) / max(ke - ks, 1)
         for i in range(ks, ke):
             _, why = loaded[i - s]
-            write_frame_result(out, rec, names[i], _to_result(model, params[i - s], report, (s, e), why, seconds),
+            write_frame_result(out, rec, names[i], _to_result(model, params[i - s], report, (s, e), why, seconds,
+                                                                 camera),
                                overwrite=True)
             summary.fitted.append(names[i])
             summary.times.append(seconds)
