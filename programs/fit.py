@@ -24,6 +24,7 @@ from pathlib import Path
 
 from prox_drake.errors import InputError
 from prox_drake.fit.config import SOLVERS
+from prox_drake.io.keypoint_formats import FORMATS as KEYPOINT_FORMATS
 
 
 def parse_args(argv=None):
@@ -43,6 +44,9 @@ def parse_args(argv=None):
                    help="skeleton-sphere self-penetration (default off, as benchmarked)")
     p.add_argument("--body", choices=["anny", "smplx"], default="anny")
     p.add_argument("--model-path", type=Path, default=None, help="SMPL-X model file (--body smplx)")
+    p.add_argument("--keypoint-format", choices=("auto",) + KEYPOINT_FORMATS, default="auto",
+                   help="keypoint files' format, mapped onto BODY_25 (default auto: detected per file; OpenPose "
+                        "BODY_25 / BODY_25B, COCO-17 / COCO-WholeBody / MPII-16 as COCO results or MMPose JSON)")
     p.add_argument("--overwrite", action="store_true", help="refit frames that already have results")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--sequence", action="store_true",
@@ -68,7 +72,7 @@ def main(argv=None) -> int:
     from prox_drake.io import ProxDataset
 
     try:
-        dataset = ProxDataset(args.dataset)
+        dataset = ProxDataset(args.dataset, keypoint_format=args.keypoint_format)
         recordings = dataset.recordings() if args.recording == ["all"] else args.recording
         unknown = [r for r in recordings if r not in dataset.recordings()]
         if unknown:

@@ -49,14 +49,23 @@ class ProxDataset:
         root: the dataset folder.
         flip: mirror Color/Depth/masks horizontally after reading (PROX's ``flip: True``).
         strict_calibration: reject Color/IR files whose R/T disagree with view_mtx.
+        keypoint_format: the keypoint files' format (``io.keypoint_formats.FORMATS``) or
+            ``"auto"`` (default: detected per file); every format is mapped onto BODY_25.
     """
 
-    def __init__(self, root: str | os.PathLike, flip: bool = True, strict_calibration: bool = True):
+    def __init__(self, root: str | os.PathLike, flip: bool = True, strict_calibration: bool = True,
+                 keypoint_format: str = "auto"):
         self.root = Path(root)
         if not self.root.is_dir():
             raise InputError(self.root, "dataset folder not found")
         self.flip = flip
         self.strict_calibration = strict_calibration
+        from prox_drake.io.keypoint_formats import FORMATS
+
+        if keypoint_format not in ("auto",) + FORMATS:
+            raise InputError(None, f"unknown keypoint format {keypoint_format!r}; use auto or one of "
+                             f"{', '.join(FORMATS)}")
+        self.keypoint_format = keypoint_format
         self._calib: dict[str, CameraCalibration] = {}
         self._image_size: dict[str, tuple[int, int]] = {}
 
@@ -159,8 +168,13 @@ class ProxDataset:
 
     # -- per-frame data -------------------------------------------------------------------
     def keypoints(self, rec: str, frame: str, person: str | int = "max_conf") -> Keypoints2D:
-        """One person's OpenPose keypoints (as stored, i.e. in the flipped frame)."""
-        return read_openpose_json(self.keypoints_path(rec, frame), person)
+        """One person's keypoints on BODY_25 (as stored, i.e. in the flipped frame), read in
+        ``keypoint_format`` (OpenPose BODY_25 files are read as they always were)."""
+        if self.keypoint_format == "body25":
+            return read_openpose_json(self.keypoints_path(rec, frame), person)
+        from prox_drake.io.keypoint_formats import read_keypoints
+
+        return read_keypoints(self.keypoints_path(rec, frame), self.keypoint_format, person)
 
     def read_color(self, rec: str, frame: str) -> np.ndarray:
         """(H, W, 3) uint8 BGR, flipped if ``self.flip``."""
