@@ -316,11 +316,21 @@ def _lying_head_direction(kp, cam: Camera, depth: float, up: np.ndarray, max_til
 
 
 # ----------------------------------------------------------------------------- terms per stage
+def _ignored_keypoints(keypoints: np.ndarray, config: FitConfig) -> tuple[str, ...]:
+    """``config.ignored_keypoints``, but the hips count when MidHip is not detected: PROX
+    ignores them because MidHip observes the pelvis (and hip annotations are ambiguous);
+    without MidHip (a missed detection, or a format without it) they are the only pelvis
+    observation, and ignoring them lets the body drift along the camera ray."""
+    if np.asarray(keypoints)[_IDX["MidHip"], 2] > 0:
+        return tuple(config.ignored_keypoints)
+    return tuple(n for n in config.ignored_keypoints if n not in ("LHip", "RHip"))
+
+
 def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: FitConfig, ctx: dict):
     costs, constraints, linear = [], [], []
     # The camera stage uses the torso alone (hips included, as PROX's init_joints_idxs).
     weights = (T.prox_joint_weights((), only=T.TORSO_KEYPOINTS) if stage.keypoints == "torso"
-               else T.prox_joint_weights(config.ignored_keypoints))
+               else T.prox_joint_weights(_ignored_keypoints(data.keypoints, config)))
     costs.append(T.KeypointReprojection(data.camera, data.keypoints, weights, sigma=config.keypoint_sigma,
                                         weight=stage.data_weight))
     if stage.free_body and stage.pose_prior > 0:
