@@ -3,7 +3,9 @@
 Modules: ``calibration`` (Color/IR.json, cam2world), ``keypoints`` (OpenPose JSON),
 ``images`` (Color/Depth/mask png/jpg with PROX's horizontal flip), ``depth`` (depth ->
 points in the colour frame C), ``dataset`` (``ProxDataset``), ``results`` (PROX output
-layout, ``FrameResult``), ``ground_truth`` (evaluation ground truth).
+layout, ``FrameResult``), ``ground_truth`` (evaluation ground truth), ``keypoint_formats``
+(COCO-17 / COCO-WholeBody / BODY_25B / MPII-16 onto BODY_25), ``prox_params`` (PROX's SMPL-X
+``000.pkl``), ``convert`` (npz / pkl / ply conversions).
 No pydrake here: plain numpy/OpenCV/trimesh.
 """
 

@@ -4,7 +4,7 @@
 
     <out>/<rec>/config.json                     run configuration (write_run_config)
     <out>/<rec>/results/<frame>/000.npz         FrameResult (this module's format, no pickles)
-    <out>/<rec>/results/<frame>/000.pkl         PROX-compatible SMPL-X parameters (optional)
+    <out>/<rec>/results/<frame>/000.pkl         PROX-compatible SMPL-X parameters (SMPL-X fits)
     <out>/<rec>/meshes/<frame>/000.ply          body mesh, world frame W
 
 ``000`` is the person id.  The npz is written *last*, so its existence means the frame is
@@ -14,6 +14,30 @@ npz keys: ``vertices`` (V, 3), ``joints`` (J, 3), ``keypoints`` (25, 3) -- all w
 frame, metres; optional ``faces`` (F, 3); ``param_<name>`` for each fitted parameter;
 ``model``, ``solver_status``, ``iterations``, ``time`` (seconds) and ``meta_<name>`` as 0-d
 arrays.  Read with ``allow_pickle=False``.
+
+``param_*`` layout (float64; angles are axis-angle in radians, parent-relative):
+
+* ``param_translation`` (3,) metres in W and ``param_global_rotation`` (3,) in W, about the
+  model's root: a rest-pose point x goes to ``R (x - c) + c + t`` with ``c`` =
+  ``BodyModel.root_offset(shape)`` (ANNY: the origin, its root joint; SMPL-X: the pelvis
+  joint J_0(betas, expression)), so the root joint sits at ``t + c`` = ``joints[0]``.
+  This is SMPL-X's own ``global_orient`` / ``transl`` convention, but in W, not in PROX's
+  camera frame (the pkl is in C; ``io.prox_params``).
+* ANNY (V = 13 718, J = 163): ``param_shape`` (6,) phenotype ``[gender, age, muscle,
+  weight, height, proportions]``; ``param_pose`` (163, 3), one row per ``model.joint_names``
+  (body-models' ANNY order; row 0 ``root`` unused, the global rotation replaces it), each
+  in its rest-bone frame (local Y along the bone).
+* SMPL-X (V = 10 475, J = 55): ``param_shape`` (n_betas,) betas (PROX: 10);
+  ``param_pose`` (55, 3) in SMPL-X joint order, expressed in the body axes (rest frames
+  ``[I | J_j]``): row 0 pelvis (unused, = ``param_global_rotation``), rows 1-21 the body
+  (PROX's 63-value ``body_pose``: L/R hip, spine1, L/R knee, spine2, L/R ankle, spine3, L/R
+  foot, neck, L/R collar, head, L/R shoulder, L/R elbow, L/R wrist), 22 jaw, 23 left eye,
+  24 right eye, 25-39 left-hand and 40-54 right-hand fingers (index, middle, pinky, ring,
+  thumb; 3 joints each).  ``param_expression`` (n_expression,) when set.  Hands follow
+  smplx's convention: a finger's axis-angle is ``param_pose[row]`` + ``hands_mean`` (unless
+  the model was loaded with ``flat_hand_mean``; PROX's default is not flat) +
+  ``param_{left,right}_hand_pca`` @ ``hands_components[:num_pca_comps]`` when present; the
+  fit leaves finger rows at zero and no PCA, i.e. the mean hand.
 """
 
 from __future__ import annotations
