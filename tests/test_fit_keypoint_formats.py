@@ -14,7 +14,9 @@ quick schedule.  Measured (``-s`` prints them), V2V to the BODY_25 fit, frames 1
   for MPII-16; dropping only the feet, or only the face, of the BODY_25 file moves it by
   -60 / -89 mm), and the unobserved feet / head keep the prior's pose.  With the depth
   observed (smplifyd, the same frames with depth) the body outside the feet and head is
-  within 1.4 mm (COCO-17) and 3.8 mm (MPII-16) of the BODY_25 fit on frame 1.
+  within 1.4 mm (COCO-17) and 3.8 mm (MPII-16) of the BODY_25 fit on frame 1.  The
+  camera stage (torso keypoints only, which every format has) ends identical (0.00 mm);
+  the difference arises in the body stage (E_J over all points, translation free).
 """
 
 from __future__ import annotations
@@ -50,6 +52,7 @@ def datasets(tmp_path_factory):
                     "--quick", "--frames", "2", "--no-depth", "--no-progress"], check=True, stdout=subprocess.DEVNULL)
     ds = ProxDataset(root, keypoint_format="body25")
     rec = ds.recordings()[0]
+    assert all(detect_format(ds.keypoints_path(rec, f)) == "body25" for f in ds.frames(rec))
     out = {"body25": ds}
     for fmt in FORMATS:
         froot = base / fmt

@@ -134,3 +134,25 @@ def test_fit_writes_prox_pkl(model_file, tmp_path):
     err = np.abs(v - res.vertices.astype(float)).max()
     print(f"\nfit pkl rebuild vs saved npz vertices: {err:.2e} m")
     assert err < 1e-5
+
+
+def test_run_helpers_attach_pkl_params_for_smplx_only(model):
+    """``run.prox_params_of`` (used by ``to_result`` and the sequence writer): PROX's dict in C
+    for SMPL-X, None for other models."""
+    from types import SimpleNamespace
+
+    from prox_drake.fit.run import prox_params_of
+    from prox_drake.fit.run_sequence import _to_result
+
+    rng = np.random.default_rng(4)
+    p = _random_params(model, rng)
+    cam = SimpleNamespace(X_WC=_pose(rng))
+    got = prox_params_of(model, p, cam)
+    ref = smplx_prox_params(model, p, cam.X_WC)
+    assert all(np.array_equal(got[k], ref[k]) for k in ref)
+    assert prox_params_of(SimpleNamespace(name="anny"), p, cam) is None
+    report = SimpleNamespace(solver="gn", status="ok", success=True, iterations=1, time=0.1, cost_terms={},
+                             max_violation=0.0, violated=[])
+    res = _to_result(model, p, report, (0, 1), "", 0.1, cam)
+    assert set(res.prox_params) == set(PROX_PKL_KEYS)
+    np.testing.assert_array_equal(res.prox_params["transl"], ref["transl"])
