@@ -7,14 +7,15 @@ IN is one result file or a folder searched for <rec>/results/<frame>/000.{npz,pk
   --to ply   npz -> mesh <rec>/meshes/<frame>/000.ply (world frame) from its vertices and faces.
   --to npz   PROX pkl (ours or PROX's own fits) -> our npz + ply; needs --model-path.
 
-The camera (PROX's cam2world) comes from --cam2world, else from the results folder's
-config.json (the fitted dataset); without either the pkl is in the world frame of the npz.
+The camera (PROX's cam2world) comes from --cam2world, else from --dataset's (or the results
+folder's config.json's dataset's) cam2world/<Scene>.json; without one the pkl stays in the
+world frame of the npz (--to pkl) or the npz in the pkl's camera frame (--to npz), with a note.
 
 Examples:
     python programs/convert_results.py OUT/N3Office_00034_01 --to pkl
     python programs/convert_results.py OUT --to ply
     python programs/convert_results.py PROXD/N3Office_00034_01 --to npz --model-path SMPLX_MALE.npz \\
-        --cam2world PROX/cam2world/N3Office.json --out CONVERTED
+        --dataset PROX --out CONVERTED
 """
 
 from __future__ import annotations
@@ -36,6 +37,8 @@ def parse_args(argv=None):
     p.add_argument("--model-path", type=Path, default=None,
                    help="SMPL-X model file (needed for --to npz; checks the fit's shape for --to pkl)")
     p.add_argument("--cam2world", type=Path, default=None, help="PROX cam2world/<Scene>.json (X_WC)")
+    p.add_argument("--dataset", type=Path, default=None,
+                   help="PROX-layout dataset whose cam2world/<Scene>.json gives each recording's camera")
     p.add_argument("--out", type=Path, default=None, help="--to npz: results root to write (default: in place)")
     p.add_argument("--overwrite", action="store_true", help="--to npz: replace existing npz results")
     return p.parse_args(argv)
@@ -58,15 +61,16 @@ def main(argv=None) -> int:
             raise InputError(None, "--to npz rebuilds the body: pass --model-path to the SMPL-X file")
         files = convert.find_results(args.input, source)
         for path in files:
+            X_WC = convert.result_camera(path, args.cam2world, args.dataset) if args.to != "ply" else None
+            if X_WC is None and args.to != "ply":
+                print(f"note: no camera for {path}; " + ("the pkl stays in the npz's world frame" if args.to == "pkl"
+                                                         else "the npz stays in the pkl's camera frame"))
             if args.to == "ply":
                 written = convert.write_result_ply(path, model=model)
             elif args.to == "pkl":
-                written = convert.write_result_pkl(path, X_WC=convert.result_camera(path, args.cam2world),
-                                                   model=model)
+                written = convert.write_result_pkl(path, X_WC=X_WC, model=model)
             else:
-                written = convert.write_pkl_result(path, model, args.out,
-                                                   X_WC=convert.result_camera(path, args.cam2world),
-                                                   overwrite=args.overwrite)
+                written = convert.write_pkl_result(path, model, args.out, X_WC=X_WC, overwrite=args.overwrite)
             print(f"{path} -> {written}" if written else f"{path}: npz exists, skipped (--overwrite)")
         print(f"{len(files)} converted")
     except (InputError, ValueError) as exc:

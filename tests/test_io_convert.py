@@ -75,10 +75,13 @@ def test_npz_to_pkl_to_npz_round_trip(fitted, model, model_file, tmp_path, capsy
     expected = smplx_prox_params(model, p, X_WC)  # what a fit writes
     for key in PROX_PKL_KEYS:
         np.testing.assert_allclose(pkl[key], expected[key], atol=2e-6, err_msg=key)
-    # pkl -> npz (as for PROX's own fits) into another folder: the same body in W.
+    # pkl -> npz (as for PROX's own fits, camera from --dataset) into another folder: the
+    # same body in W.
     conv = tmp_path / "converted"
+    (out / REC / "config.json").unlink()
+    assert result_camera(npz) is None
     assert convert_results.main([str(pkl_path(out, REC, FRAME)), "--to", "npz", "--model-path", str(model_file),
-                                 "--out", str(conv)]) == 0
+                                 "--out", str(conv), "--dataset", str(tmp_path / "dataset")]) == 0
     back = read_frame_result(conv, REC, FRAME)
     err = np.abs(back.vertices.astype(float) - vertices).max()
     with capsys.disabled():
@@ -87,7 +90,8 @@ def test_npz_to_pkl_to_npz_round_trip(fitted, model, model_file, tmp_path, capsy
     assert mesh_path(conv, REC, FRAME).is_file()
     assert convert_results.main([str(pkl_path(out, REC, FRAME)), "--to", "npz", "--model-path", str(model_file),
                                  "--out", str(conv)]) == 0
-    assert "skipped" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "skipped" in printed and "no camera" in printed
     # The model-file check: a different file is refused.
     other = write_fake_smplx(tmp_path / "OTHER.npz", 400, seed=9)
     assert convert_results.main([str(out), "--to", "pkl", "--model-path", str(other)]) == 2

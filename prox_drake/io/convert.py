@@ -99,10 +99,11 @@ def prox_pkl_to_result(pkl_path, model, X_WC: np.ndarray | None = None) -> Frame
                        metadata={"source": str(pkl_path), "frame": "W" if X_WC is not None else "pkl"})
 
 
-def result_camera(result_file, cam2world=None) -> np.ndarray | None:
+def result_camera(result_file, cam2world=None, dataset=None) -> np.ndarray | None:
     """``X_WC`` for a result file ``<out>/<rec>/results/<frame>/000.*``: from ``cam2world``
-    (a PROX ``cam2world/<Scene>.json``) if given, else from ``<out>/<rec>/config.json``'s
-    ``dataset`` and the recording's scene; None if neither is available."""
+    (a PROX ``cam2world/<Scene>.json``) if given, else ``<dataset>/cam2world/<Scene>.json``
+    with ``dataset`` given or taken from ``<out>/<rec>/config.json`` (the fitted dataset);
+    None if none of them is available."""
     from prox_drake.io.calibration import read_cam2world
     from prox_drake.io.dataset import scene_of
 
@@ -112,15 +113,16 @@ def result_camera(result_file, cam2world=None) -> np.ndarray | None:
     if len(path.parents) < 4 or path.parents[1].name != "results":
         return None
     rec_dir = path.parents[2]
-    config = rec_dir / "config.json"
-    if not config.is_file():
-        return None
-    try:
-        dataset = json.loads(config.read_text()).get("dataset")
-    except (ValueError, AttributeError):
-        return None
-    if not dataset:
-        return None
+    if dataset is None:
+        config = rec_dir / "config.json"
+        if not config.is_file():
+            return None
+        try:
+            dataset = json.loads(config.read_text()).get("dataset")
+        except (ValueError, AttributeError):
+            return None
+        if not dataset:
+            return None
     c2w = Path(dataset) / "cam2world" / f"{scene_of(rec_dir.name)}.json"
     return read_cam2world(c2w) if c2w.is_file() else None
 
