@@ -84,7 +84,6 @@ def test_mappings_follow_the_published_orders():
     assert POINTS["mpii16"][0] == "RAnkle" and POINTS["mpii16"][6:8] == ("MidHip", "Neck")
     assert POINTS["mpii16"][15] == "LWrist"
     # COCO-WholeBody feet 17-22, face 23-90 -> OpenPose face 0-67, hands 91-132.
-    kp = Keypoints2D()
     pts = np.arange(133 * 3, dtype=float).reshape(133, 3)
     pts[:, 2] = 1.0
     kp = to_body25(pts, "coco_wholebody")

@@ -32,7 +32,7 @@ def model(model_file) -> SmplxModel:
     return SmplxModel(model_file)
 
 
-def _pose(rng, T=None):
+def _pose(rng):
     X = np.eye(4)
     X[:3, :3] = rodrigues(rng.normal(size=3))
     X[:3, 3] = rng.normal(size=3) * 2

@@ -74,8 +74,9 @@ POINTS: dict[str, tuple[str | None, ...]] = {
     "coco17": _COCO17,
     "coco_wholebody": _COCO17 + _FEET,  # + 68 face, 21 + 21 hand points (not BODY_25)
     "body25b": _COCO17 + (None, None) + _FEET,  # UpperNeck, HeadTop
+    # MPII's pelvis -> MidHip, thorax -> Neck; upper neck and head top have no counterpart.
     "mpii16": ("RAnkle", "RKnee", "RHip", "LHip", "LKnee", "LAnkle", "MidHip", "Neck", None, None,
-               "RWrist", "RElbow", "RShoulder", "LShoulder", "LElbow", "LWrist"),  # pelvis, thorax, upper neck, head top
+               "RWrist", "RElbow", "RShoulder", "LShoulder", "LElbow", "LWrist"),
 }
 FORMATS = tuple(POINTS)
 N_POINTS = {"body25": 25, "coco17": 17, "coco_wholebody": 133, "body25b": 25, "mpii16": 16}
