@@ -16,6 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from prox_drake.io.keypoint_formats import FORMATS as KEYPOINT_FORMATS
 from prox_drake.synth.generate import SCENE_KINDS, SEQUENCE_KINDS, SynthConfig, dumps, generate
 from prox_drake.synth.keypoints import NoiseConfig
 
@@ -49,6 +50,8 @@ def main(argv=None) -> int:
                     help="tiny dataset for tests (1 scene, 2 frames, sdf-dim 64, image-scale 0.1) unless overridden")
     ap.add_argument("--workers", type=int, default=2, help="scenes generated in parallel processes (same output)")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--keypoint-format", choices=KEYPOINT_FORMATS, default="body25",
+                    help="keypoint files' format (default OpenPose BODY_25; others drop what they lack)")
     args = ap.parse_args(argv)
     given = {a.lstrip("-").replace("-", "_") for a in (argv if argv is not None else sys.argv[1:]) if a.startswith("--")}
     noise = NoiseConfig(sigma_px=args.keypoint_sigma)
@@ -56,11 +59,13 @@ def main(argv=None) -> int:
         over = {k: getattr(args, k) for k in ("scenes", "frames", "sequences", "sequence_frames", "sdf_dim", "image_scale")
                 if k in given}
         cfg = SynthConfig.quick(args.out, args.seed, noise=noise, depth=not args.no_depth,
-                                progress=not args.no_progress, workers=args.workers, **over)
+                                progress=not args.no_progress, workers=args.workers,
+                                keypoint_format=args.keypoint_format, **over)
     else:
         cfg = SynthConfig(args.out, args.seed, scenes=args.scenes, frames=args.frames, sequences=args.sequences,
                           sequence_frames=args.sequence_frames, sdf_dim=args.sdf_dim, image_scale=args.image_scale,
-                          depth=not args.no_depth, noise=noise, progress=not args.no_progress, workers=args.workers)
+                          depth=not args.no_depth, noise=noise, progress=not args.no_progress, workers=args.workers,
+                          keypoint_format=args.keypoint_format)
     summary = generate(cfg)
     print(dumps(summary))
     return 0

@@ -76,6 +76,7 @@ class SynthConfig:
     depth_sigma: float = 0.001  # m per m^2
     progress: bool = True
     workers: int = 1  # scenes generated in parallel processes
+    keypoint_format: str = "body25"  # io.keypoint_formats.FORMATS (what a format lacks is dropped)
 
     @classmethod
     def quick(cls, out, seed: int = 0, **kw) -> "SynthConfig":
@@ -244,7 +245,13 @@ def _write_frame(cfg: SynthConfig, rec: str, i: int, placed, label: str, cam, re
     body = trimesh.Trimesh(out.vertices, model.faces, process=False)
     body_rays = RayMeshIntersector(body)  # one BVH per frame, shared by colour and depth
     kp, clean, occ, swapped = kp_model.detect(cam, out.keypoints, query.rays, rng)
-    write_openpose_json(cfg.out / "keypoints" / rec / f"{name}_keypoints.json", [Keypoints2D(body=kp)])
+    kp_path = cfg.out / "keypoints" / rec / f"{name}_keypoints.json"
+    if cfg.keypoint_format == "body25":
+        write_openpose_json(kp_path, [Keypoints2D(body=kp)])
+    else:
+        from prox_drake.io.keypoint_formats import write_keypoints
+
+        write_keypoints(kp_path, [Keypoints2D(body=kp)], cfg.keypoint_format)
     rdir = cfg.out / "recordings" / rec
     bgr, mask = renderer.color_and_mask(cam, body, cfg.image_scale, body_rays)
     write_color(rdir / "Color" / f"{name}.jpg", bgr)
