@@ -138,11 +138,14 @@ def _face_spread(body: np.ndarray, face: tuple[int, ...], nose: int, shoulders: 
 
 def openpose_body_layout(body: np.ndarray) -> str:
     """``"body25"`` or ``"body25b"`` for a (25, 3) OpenPose body (module docstring):
-    BODY_25B only when its reading makes the face compact and BODY_25's does not."""
+    BODY_25B only when its reading makes the face compact (nose to eyes / ears within 0.6
+    shoulder widths; a real face spans about 0.3) and BODY_25's reading clearly does not
+    (over 1.5; read as BODY_25, a BODY_25B body's "eyes and ears" are its ankles, upper neck
+    and head top).  Undecided -> BODY_25, OpenPose's default."""
     body = np.asarray(body, dtype=float)
     r25 = _face_spread(body, (15, 16, 17, 18), 0, (2, 5))
     r25b = _face_spread(body, (1, 2, 3, 4), 0, (5, 6))
-    if r25b is not None and r25b < 0.8 and (r25 is None or r25 > 1.2):
+    if r25b is not None and r25b < 0.6 and (r25 is None or r25 > 1.5):
         return "body25b"
     return "body25"
 
