@@ -30,7 +30,7 @@ from prox_drake.body import BodyModel, BodyParams
 from prox_drake.config_io import claim_run_config, run_config
 from prox_drake.errors import InputError
 from prox_drake.fit.frame import FrameData
-from prox_drake.fit.run import RecordingSummary, frame_data, load_scene_for, select_frames
+from prox_drake.fit.run import RecordingSummary, frame_data, load_scene_for, prox_params_of, select_frames
 from prox_drake.fit.sequence import (
     SequenceConfig,
     fit_window_candidates,
@@ -85,7 +85,7 @@ def _load(dataset: ProxDataset, rec: str, frame: str, camera, scene, config: Seq
 
 
 def _to_result(model: BodyModel, params: BodyParams, report, window: tuple[int, int], bridged: str,
-               seconds: float) -> FrameResult:
+               seconds: float, camera=None) -> FrameResult:
     out = model.forward(params)
     stage = {"stage": f"sequence window {window[0]}:{window[1]}", "solver": report.solver, "status": report.status,
              "success": bool(report.success), "iterations": report.iterations, "time": report.time,
@@ -97,6 +97,7 @@ def _to_result(model: BodyModel, params: BodyParams, report, window: tuple[int, 
         vertices=out.vertices.astype(np.float32), joints=out.joints.astype(np.float32),
         keypoints=out.keypoints.astype(np.float32), params=params.as_dict(), model=model.name,
         status=f"{stage['stage']}: {report.status}", iterations=report.iterations, time=seconds, faces=model.faces,
+        prox_params=prox_params_of(model, params, camera),
         metadata={"success": bool(report.success), "max_violation": float(report.max_violation),
                   "orientation": "sequence", "solver": report.solver, "sequence": True,
                   "window": f"{window[0]}:{window[1]}", "bridged": bool(bridged), "bridge_reason": bridged,
@@ -141,7 +142,8 @@ def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, con
     summary = SequenceSummary(rec)
     names = select_frames(dataset.frames(rec), frames)
     record = run_config(dataset, rec, model.name, config.frame, model_path=getattr(model, "path", None),
-                        frames=frames, sequence=config, init_results=init_results)
+                        frames=frames, sequence=config, init_results=init_results,
+                        keypoint_format=getattr(dataset, "keypoint_format", None))
     claim_run_config(out, rec, record, overwrite, free=())  # the frame selection is the sequence: part of the run
     plan = window_plan(len(names), config.window, config.overlap)
     todo = []
@@ -200,7 +202,8 @@ def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, con
         seconds = (time.perf_counter() - t0) / max(ke - ks, 1)
         for i in range(ks, ke):
             _, why = loaded[i - s]
-            write_frame_result(out, rec, names[i], _to_result(model, params[i - s], report, (s, e), why, seconds),
+            write_frame_result(out, rec, names[i], _to_result(model, params[i - s], report, (s, e), why, seconds,
+                                                                 camera),
                                overwrite=True)
             summary.fitted.append(names[i])
             summary.times.append(seconds)

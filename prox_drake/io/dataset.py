@@ -57,14 +57,23 @@ class ProxDataset:
         root: the dataset folder.
         flip: mirror Color/Depth/masks horizontally after reading (PROX's ``flip: True``).
         strict_calibration: reject Color/IR files whose R/T disagree with view_mtx.
+        keypoint_format: the keypoint files' format (``io.keypoint_formats.FORMATS``) or
+            ``"auto"`` (default: detected per file); every format is mapped onto BODY_25.
     """
 
-    def __init__(self, root: str | os.PathLike, flip: bool = True, strict_calibration: bool = True):
+    def __init__(self, root: str | os.PathLike, flip: bool = True, strict_calibration: bool = True,
+                 keypoint_format: str = "auto"):
         self.root = Path(root)
         if not self.root.is_dir():
             raise InputError(self.root, "dataset folder not found")
         self.flip = flip
         self.strict_calibration = strict_calibration
+        from prox_drake.io.keypoint_formats import FORMATS
+
+        if keypoint_format not in ("auto",) + FORMATS:
+            raise InputError(None, f"unknown keypoint format {keypoint_format!r}; use auto or one of "
+                             f"{', '.join(FORMATS)}")
+        self.keypoint_format = keypoint_format
         self._calib: dict[str, CameraCalibration] = {}
         self._image_size: dict[str, tuple[tuple[int, int], Path | None]] = {}
         self._scene_box: dict[str, tuple[np.ndarray, np.ndarray, Path] | None] = {}
@@ -218,7 +227,8 @@ class ProxDataset:
 
     # -- per-frame data -------------------------------------------------------------------
     def keypoints(self, rec: str, frame: str, person: str | int = "max_conf") -> Keypoints2D:
-        """One person's OpenPose keypoints (as stored, i.e. in the flipped frame), pixels.
+        """One person's keypoints on BODY_25 (as stored, i.e. in the flipped frame), pixels, read in
+        ``keypoint_format`` (OpenPose BODY_25 files are read as they always were).
 
         Raises:
             InputError / NoPersonError naming the file: see :func:`read_openpose_people` and
@@ -226,7 +236,12 @@ class ProxDataset:
             outside the scene's colour image (:meth:`image_size`) by more than 25 %.
         """
         path = self.keypoints_path(rec, frame)
-        chosen = select_person(read_openpose_people(path), person, path)
+        if self.keypoint_format == "body25":
+            chosen = select_person(read_openpose_people(path), person, path)
+        else:
+            from prox_drake.io.keypoint_formats import read_keypoints
+
+            chosen = read_keypoints(path, self.keypoint_format, person)
         (width, height), size_source = self._image_size_and_source(scene_of(rec))
         parts = {"body": chosen.body, "left hand": chosen.left_hand, "right hand": chosen.right_hand, "face": chosen.face}
         validate.check_keypoints_in_image(parts, width, height, path, size_source)
