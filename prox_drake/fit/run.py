@@ -94,7 +94,7 @@ def fit_recording(dataset: ProxDataset, rec: str, model: BodyModel, config: FitC
 
     summary = RecordingSummary(rec)
     all_frames = select_frames(dataset.frames(rec), frames)
-    write_run_config(out, rec, {"fit": config.to_dict(), "model": model.name, "dataset": str(dataset.root)})
+    write_run_config(out, rec, {"fit": config.to_dict(), "model": model.name, "dataset": str(dataset.root.resolve())})
     todo = []
     for f in all_frames:
         (summary.done_before if (not overwrite and result_done(out, rec, f)) else todo).append(f)

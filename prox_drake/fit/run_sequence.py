@@ -139,7 +139,7 @@ def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, con
     summary = SequenceSummary(rec)
     names = select_frames(dataset.frames(rec), frames)
     write_run_config(out, rec, {"sequence": config.to_dict(), "fit": config.frame.to_dict(), "model": model.name,
-                                "dataset": str(dataset.root), "init": str(init_results) if init_results else "track"})
+                                "dataset": str(dataset.root.resolve()), "init": str(init_results) if init_results else "track"})
     plan = window_plan(len(names), config.window, config.overlap)
     todo = []
     for s, e, ks, ke in plan:
