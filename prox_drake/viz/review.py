@@ -9,6 +9,16 @@ Vertex states (per body vertex, from the scene SDF): ``PENETRATING`` if sdf < -1
 ``CONTACT`` if the vertex is one of the model's contact vertices and |sdf| < 2 cm, else
 ``FREE``.  Colours are deliberately unusual (saturated blue body, sand scene) so a screenshot
 test can find them.
+
+The dataset is found from the run's ``config.json`` (``"dataset"``: absolute since issue #19;
+older runs stored it relative to the folder the fit ran from): the path as stored if it
+exists, else relative to ``config.json``'s folder, else relative to the current directory.  A
+review without its scene is an error unless asked for (``require_scene=False``).
+
+Per-frame numbers (:func:`frame_numbers`, shown with the current frame in the browser):
+reprojection error (px, mean over detected keypoints with confidence >= ``MIN_CONF``),
+deepest penetration (mm, ``prox_drake.eval.metrics.penetration``), contact share (fraction of
+the contact vertices with sdf < 2 cm, ``metrics.contact_from_sdf``) and the solver status.
 """
 
 from __future__ import annotations
@@ -21,12 +31,14 @@ from pathlib import Path
 import numpy as np
 
 from prox_drake.errors import InputError
+from prox_drake.eval import metrics
 from prox_drake.io import ProxDataset, read_frame_result, read_ground_truth, result_frames
 
 PENETRATION_SDF = -0.01  # m: sdf below this is drawn as penetration
 CONTACT_SDF = 0.02  # m: contact vertices with |sdf| below this are drawn in contact
 
 FREE, CONTACT, PENETRATING = 0, 1, 2
+MIN_CONF = 0.1  # detections below this confidence are ignored (as the fit ignores them)
 
 # RGB in [0, 1].  Body colours per method; state colours override the body colour.
 COLORS = {
@@ -54,6 +66,9 @@ class ReviewFrame:
         gt_vertices: (V, 3) ground-truth body (synthetic data), or None.
         compare_vertices: (V', 3) the second method's body, or None.
         compare_keypoints3d: (25, 3) the second method's keypoints, or None.
+        status: the solver's status string (``solver_status`` in the npz), "" if unknown.
+        success: the fit's ``meta_success``, or None.
+        max_violation: the fit's ``meta_max_violation`` (constraint units of the fit), or None.
     """
 
     name: str
@@ -63,6 +78,34 @@ class ReviewFrame:
     gt_vertices: np.ndarray | None = None
     compare_vertices: np.ndarray | None = None
     compare_keypoints3d: np.ndarray | None = None
+    status: str = ""
+    success: bool | None = None
+    max_violation: float | None = None
+
+
+@dataclass
+class FrameNumbers:
+    """What the review page shows for one frame (None: not computable, e.g. no camera or SDF).
+
+    Attributes:
+        reprojection_px: mean pixel distance between the detected keypoints (confidence >=
+            ``MIN_CONF``) and the fitted 3D keypoints projected by the camera.
+        n_keypoints: detected keypoints that entered the mean.
+        penetration_mm: deepest penetration of a body vertex into the scene (-sdf, mm; 0 if none).
+        contact_share: fraction of the model's contact vertices with sdf < 2 cm (inside counts).
+        status, success, max_violation: as in :class:`ReviewFrame`.
+    """
+
+    reprojection_px: float | None
+    n_keypoints: int
+    penetration_mm: float | None
+    contact_share: float | None
+    status: str
+    success: bool | None
+    max_violation: float | None
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
 
 
 @dataclass
@@ -93,6 +136,8 @@ class Review:
     compare_faces: np.ndarray | None = None
     gt_faces: np.ndarray | None = None
     sdf: object | None = None
+
+    scene_required: bool = True
 
     def vertex_states(self, vertices: np.ndarray, contact_mask: np.ndarray | None = None) -> np.ndarray:
         """(V, 3) body vertices -> (V,) int states (FREE / CONTACT / PENETRATING)."""
@@ -137,29 +182,60 @@ def resolve_results(results: str | os.PathLike, recording: str | None = None) ->
 
 
 def parse_frames(spec: str | None, n: int) -> range:
-    """``'a:b[:step]'`` (0-based, Python slice semantics) -> a range over ``n`` frames."""
+    """``'a:b[:step]'`` (0-based, Python slice semantics) -> a range over ``n`` frames.
+
+    Raises:
+        InputError if ``spec`` is not of that form (or the step is 0).
+    """
     if not spec:
         return range(n)
-    parts = [int(p) if p else None for p in spec.split(":")]
-    if len(parts) == 1:
-        return range(n)[parts[0]:parts[0] + 1]
-    return range(n)[slice(*parts)]
+    try:
+        parts = [int(p) if p.strip() else None for p in spec.split(":")]
+        if len(parts) > 3:
+            raise ValueError
+        if len(parts) == 1:
+            return range(n)[parts[0]:parts[0] + 1]
+        return range(n)[slice(*parts)]
+    except ValueError:
+        raise InputError(None, f"--frames {spec!r}: expected 'a', 'a:b' or 'a:b:step' (integers, step not 0)") from None
 
 
-def _run_dataset(out: Path, rec: str) -> Path | None:
-    config = out / rec / "config.json"
-    if config.is_file():
-        try:
-            value = json.loads(config.read_text()).get("dataset")
-        except (OSError, ValueError):
-            return None
-        return Path(value) if value else None
-    return None
+def resolve_dataset(out: str | os.PathLike, rec: str) -> tuple[Path | None, list[Path]]:
+    """The dataset folder named by ``<out>/<rec>/config.json``, and the paths tried.
+
+    Tried in order: the stored path (absolute since issue #19), then -- if it is relative or gone
+    -- relative to ``config.json``'s folder, then relative to the current directory.  Returns
+    (the first that is a directory, or None; the list of candidates tried).
+    """
+    config = Path(out) / rec / "config.json"
+    if not config.is_file():
+        return None, []
+    try:
+        value = json.loads(config.read_text()).get("dataset")
+    except (OSError, ValueError, AttributeError):
+        return None, []
+    if not value:
+        return None, []
+    stored = Path(value)
+    tried = [stored]
+    if not stored.is_absolute():
+        tried += [config.parent / stored, Path.cwd() / stored]
+    else:  # moved together with the results: the stored folder's name next to them
+        tried += [config.parent / stored.name, config.parent.parent / stored.name]
+    seen: list[Path] = []
+    for cand in tried:
+        if cand not in seen:
+            seen.append(cand)
+    for cand in seen:
+        if cand.is_dir():
+            return cand.resolve(), seen
+    return None, seen
 
 
 def load_review(results: str | os.PathLike, recording: str | None = None, frames: str | None = None,
                 gt: bool = False, compare: str | os.PathLike | None = None,
-                dataset: str | os.PathLike | None = None, with_sdf: bool = True) -> Review:
+                dataset: str | os.PathLike | None = None, with_sdf: bool = True,
+                require_scene: bool = True) -> Review:
     """Gather a recording's results for viewing.
 
     Args:
@@ -167,11 +243,16 @@ def load_review(results: str | os.PathLike, recording: str | None = None, frames
         frames: ``'a:b[:step]'`` over the recording's result frames (default: all).
         gt: also read ``<dataset>/ground_truth/<rec>/<frame>.npz`` (synthetic data).
         compare: a second results folder (``OTHER`` or ``OTHER/REC``) with the same recording.
-        dataset: the dataset folder (default: ``config.json``'s ``"dataset"``).
+        dataset: the dataset folder (default: ``config.json``'s ``"dataset"``, see
+            :func:`resolve_dataset`).
         with_sdf: load the scene SDF for the penetration/contact colours.
+        require_scene: raise if the dataset or its scene mesh cannot be found (default); with
+            False the review shows the bodies alone (camera and keypoints only if the dataset is
+            found).
 
     Raises:
-        InputError naming the folder/file if something needed is missing.
+        InputError naming the folder/file if something needed is missing (the dataset: naming
+        ``config.json`` and the paths tried).
     """
     from prox_drake.body import load_body_model  # the body model only for faces/contact sets
 
@@ -182,10 +263,21 @@ def load_review(results: str | os.PathLike, recording: str | None = None, frames
     names = [names[i] for i in parse_frames(frames, len(names))]
     if not names:
         raise InputError(out / rec, f"--frames {frames!r} selects no frame")
-    root = Path(dataset) if dataset else _run_dataset(out, rec)
-    ds = ProxDataset(root) if root is not None and root.is_dir() else None
+    config = out / rec / "config.json"
+    if dataset:
+        root = Path(dataset)
+        if not root.is_dir():
+            raise InputError(root, "dataset folder not found (--dataset)")
+    else:
+        root, tried = resolve_dataset(out, rec)
+        if root is None and (require_scene or gt):
+            where = ("tried " + ", ".join(str(t) for t in tried)) if tried else \
+                ("it names no dataset" if config.is_file() else "no config.json")
+            raise InputError(config, f"the dataset folder (scene, camera) is not found: {where}; "
+                             "pass --dataset DIR, or --no-scene to view the bodies alone")
+    ds = ProxDataset(root) if root is not None else None
     if gt and ds is None:
-        raise InputError(out / rec / "config.json", "--gt needs the dataset folder (none recorded or missing)")
+        raise InputError(config, "--gt needs the dataset folder (none recorded or missing)")
 
     first = read_frame_result(out, rec, names[0])
     # SMPL-X needs the user's file, which results do not name: its faces travel in the result,
@@ -206,12 +298,20 @@ def load_review(results: str | os.PathLike, recording: str | None = None, frames
         cmp_out, cmp_rec = resolve_results(compare, rec if (Path(compare) / rec).is_dir() else None)
 
     scene = ds.scene_of(rec) if ds is not None else rec.split("_")[0]
+    mesh_path = ds.scene_mesh_path(scene) if ds else None
+    if require_scene and mesh_path is not None and not mesh_path.is_file():
+        raise InputError(mesh_path, f"scene mesh of {rec} not found (dataset {ds.root}); --no-scene views the "
+                         "bodies alone")
     review = Review(recording=rec, scene=scene, dataset=ds, camera=ds.camera(scene) if ds else None,
-                    scene_mesh_path=ds.scene_mesh_path(scene) if ds else None, faces=faces,
-                    contact_mask=contact_mask)
+                    scene_mesh_path=mesh_path if mesh_path is not None and mesh_path.is_file() else None,
+                    faces=faces, contact_mask=contact_mask, scene_required=require_scene)
     for name in names:
         res = first if name == names[0] else read_frame_result(out, rec, name)
-        frame = ReviewFrame(name=name, vertices=res.vertices, keypoints3d=res.keypoints)
+        success = res.metadata.get("success")
+        violation = res.metadata.get("max_violation")
+        frame = ReviewFrame(name=name, vertices=res.vertices, keypoints3d=res.keypoints, status=res.status,
+                            success=None if success is None else bool(success),
+                            max_violation=None if violation is None else float(violation))
         if ds is not None:
             try:
                 frame.keypoints2d = ds.keypoints(rec, name).body
@@ -233,6 +333,46 @@ def load_review(results: str | os.PathLike, recording: str | None = None, frames
     if with_sdf and ds is not None:
         review.sdf = _scene_sdf(ds, scene)
     return review
+
+
+def reprojection_error(camera, keypoints2d: np.ndarray | None, keypoints3d: np.ndarray,
+                       min_conf: float = MIN_CONF) -> tuple[float | None, int]:
+    """Mean pixel distance between detected keypoints and the fitted ones projected.
+
+    Args:
+        camera: :class:`prox_drake.camera.Camera` (pixels of the image as ``read_color`` gives it).
+        keypoints2d: (25, 3) detected (x px, y px, confidence), or None.
+        keypoints3d: (25, 3) fitted keypoints, W, metres.
+
+    Returns:
+        (mean error in px over keypoints with confidence >= ``min_conf`` in front of the camera,
+        or None if there are none; how many entered the mean).
+    """
+    if camera is None or keypoints2d is None:
+        return None, 0
+    kp2 = np.asarray(keypoints2d, dtype=float)
+    kp3 = np.asarray(keypoints3d, dtype=float)[: len(kp2)]
+    uv, z = camera.project(kp3)
+    ok = (kp2[: len(kp3), 2] >= min_conf) & (z > 1e-6) & np.all(np.isfinite(uv), axis=1)
+    if not ok.any():
+        return None, 0
+    return float(np.mean(np.linalg.norm(uv[ok] - kp2[: len(kp3)][ok, :2], axis=1))), int(ok.sum())
+
+
+def frame_numbers(review: Review) -> list[FrameNumbers]:
+    """:class:`FrameNumbers` of every frame of the fit (see the module docstring)."""
+    out = []
+    for fr in review.frames:
+        err, n_kp = reprojection_error(review.camera, fr.keypoints2d, fr.keypoints3d)
+        pen = share = None
+        if review.sdf is not None:
+            pen = metrics.penetration(fr.vertices, review.sdf)["max_depth_mm"]
+            mask = np.asarray(review.contact_mask, dtype=bool)
+            if mask.any() and len(mask) == len(fr.vertices):
+                share = float(metrics.contact_from_sdf(fr.vertices[mask][None], review.sdf).mean())
+        out.append(FrameNumbers(reprojection_px=err, n_keypoints=n_kp, penetration_mm=pen, contact_share=share,
+                                status=fr.status, success=fr.success, max_violation=fr.max_violation))
+    return out
 
 
 def _scene_sdf(ds: ProxDataset, scene: str):
