@@ -203,8 +203,9 @@ def parse_frames(spec: str | None, n: int) -> range:
 def resolve_dataset(out: str | os.PathLike, rec: str) -> tuple[Path | None, list[Path]]:
     """The dataset folder named by ``<out>/<rec>/config.json``, and the paths tried.
 
-    Tried in order: the stored path (absolute since issue #19), then -- if it is relative or gone
-    -- relative to ``config.json``'s folder, then relative to the current directory.  Returns
+    Tried in order: the stored path if absolute (since issue #19), else relative to
+    ``config.json``'s folder, then to the current directory; a stored absolute path that is gone
+    is looked for by its folder name next to ``<out>/<rec>`` and next to ``<out>``.  Returns
     (the first that is a directory, or None; the list of candidates tried).
     """
     config = Path(out) / rec / "config.json"
@@ -216,12 +217,11 @@ def resolve_dataset(out: str | os.PathLike, rec: str) -> tuple[Path | None, list
         return None, []
     if not value:
         return None, []
-    stored = Path(value)
-    tried = [stored]
+    stored = Path(value).expanduser()
     if not stored.is_absolute():
-        tried += [config.parent / stored, Path.cwd() / stored]
-    else:  # moved together with the results: the stored folder's name next to them
-        tried += [config.parent / stored.name, config.parent.parent / stored.name]
+        tried = [config.parent / stored, Path.cwd() / stored]
+    else:  # gone: perhaps moved together with the results (the folder's name next to them)
+        tried = [stored, config.parent / stored.name, config.parent.parent / stored.name]
     seen: list[Path] = []
     for cand in tried:
         if cand not in seen:
