@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from prox_drake.io import ProxDataset, read_frame_result
-from prox_drake.viz.overlay import DETECTED_BGR, FITTED_BGR, draw_overlay, project_keypoints, write_overlays
+from prox_drake.viz.overlay import (DETECTED_BGR, FITTED_BGR, draw_overlay, project_keypoints, video_codec,
+                                    write_overlays, write_video)
 from prox_drake.viz.review import load_review
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -88,7 +89,25 @@ def test_write_overlays_pngs_and_video(fitted, tmp_path):
     img = cv2.imread(str(written["png"][0]))
     assert img.shape == (270, 480, 3)
     assert written["video"] is not None and written["video"].stat().st_size > 0
+    assert written["video"].name == "overlay.mp4" and video_codec(written["video"]) == "h264"  # browsers play it
     cap = cv2.VideoCapture(str(written["video"]))
     ok, first = cap.read()
     cap.release()
     assert ok and first.shape == img.shape
+
+
+def test_video_is_h264_with_odd_sizes(tmp_path):
+    """Odd image sizes are padded to even (yuv420p needs it); the frames survive the round trip."""
+    frames = [np.full((45, 61, 3), (40 * k, 200, 255 - 40 * k), dtype=np.uint8) for k in range(4)]
+    path = write_video(tmp_path / "v.mp4", frames, fps=5)
+    assert video_codec(path) == "h264"
+    cap = cv2.VideoCapture(str(path))
+    got = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        got.append(f)
+    cap.release()
+    assert len(got) == 4 and got[0].shape == (46, 62, 3)
+    assert np.abs(got[2][:45, :61].astype(int) - frames[2]).mean() < 8  # same colours (lossy codec)

@@ -158,8 +158,8 @@ def write_overlays(review: Review, out_dir: str | os.PathLike, scale: float = 0.
                    fps: float = 10.0) -> dict:
     """Overlays of every review frame as ``<out_dir>/<frame>.png`` and a video ``overlay.mp4``.
 
-    Images are written at ``scale`` times the camera resolution.  The video is mp4v in .mp4, or
-    MJPG in .avi if this OpenCV cannot write mp4v.  Returns ``{"png": [paths], "video": path|None}``.
+    Images are written at ``scale`` times the camera resolution.  The video is H.264 (yuv420p) in
+    .mp4, which browsers play (see :func:`write_video`).  Returns ``{"png": [paths], "video": path|None}``.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -179,15 +179,45 @@ def write_overlays(review: Review, out_dir: str | os.PathLike, scale: float = 0.
         cv2.imwrite(str(path), ov.image)
         pngs.append(path)
         frames.append(ov.image)
-    video_path = None
-    if video and frames:
-        h, w = frames[0].shape[:2]
-        for name, fourcc in (("overlay.mp4", "mp4v"), ("overlay.avi", "MJPG")):
-            writer = cv2.VideoWriter(str(out_dir / name), cv2.VideoWriter_fourcc(*fourcc), fps, (w, h))
-            if writer.isOpened():
-                for f in frames:
-                    writer.write(f)
-                writer.release()
-                video_path = out_dir / name
-                break
+    video_path = write_video(out_dir / "overlay.mp4", frames, fps) if video and frames else None
     return {"png": pngs, "video": video_path}
+
+
+def write_video(path: str | os.PathLike, frames: list[np.ndarray], fps: float = 10.0) -> Path:
+    """Write (H, W, 3) uint8 BGR frames as an H.264 / yuv420p .mp4 with imageio-ffmpeg's ffmpeg.
+
+    Browsers play H.264 in .mp4 (OpenCV's mp4v they do not).  yuv420p needs even dimensions, so
+    frames are padded by one black row/column where odd (padding, not scaling, keeps pixels).
+    """
+    import imageio_ffmpeg
+
+    path = Path(path)
+    h, w = frames[0].shape[:2]
+    h2, w2 = h + h % 2, w + w % 2
+    tmp = path.with_name(path.name + ".tmp.mp4")
+    gen = imageio_ffmpeg.write_frames(str(tmp), (w2, h2), pix_fmt_in="rgb24", pix_fmt_out="yuv420p", fps=fps,
+                                      codec="libx264", macro_block_size=1, ffmpeg_log_level="error",
+                                      output_params=["-movflags", "+faststart"])
+    gen.send(None)
+    try:
+        for f in frames:
+            rgb = np.zeros((h2, w2, 3), dtype=np.uint8)
+            rgb[:h, :w] = np.asarray(f)[:h, :w, ::-1]
+            gen.send(np.ascontiguousarray(rgb))
+    finally:
+        gen.close()
+    os.replace(tmp, path)
+    return path
+
+
+def video_codec(path: str | os.PathLike) -> str | None:
+    """The first video stream's codec name as ffmpeg reports it (``'h264'``, ``'mpeg4'``...), or None."""
+    import re
+    import subprocess
+
+    import imageio_ffmpeg
+
+    r = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-i", str(path)], capture_output=True,
+                       text=True, timeout=60)
+    m = re.search(r"Stream #\S+.*?Video: (\w+)", r.stderr)
+    return m.group(1) if m else None
