@@ -114,6 +114,7 @@ def _free_port() -> int:
 
 
 def test_live_server_page_renders(chromium, results, tmp_path):
+    """The served review (127.0.0.1 by default, --port honoured) renders, panel included."""
     port = _free_port()
     proc = subprocess.Popen([sys.executable, str(ROOT / "programs" / "view.py"), str(results), "--no-browser",
                              "--port", str(port), "--serve-seconds", "90", "--body-faces", "1500"],
@@ -121,15 +122,28 @@ def test_live_server_page_renders(chromium, results, tmp_path):
     try:
         url = None
         for line in proc.stdout:
-            if line.startswith("Meshcat: "):
+            if line.startswith("review: "):
                 url = line.split()[1]
                 break
-        assert url and f":{port}" in url, "view.py printed no Meshcat address"
-        img = screenshot(chromium, url, tmp_path / "live.png", budget_ms=15000)
-        assert_drawn(img, "live Meshcat page")
+        assert url == f"http://127.0.0.1:{port}/", f"view.py printed no review address ({url})"
+        img = screenshot(chromium, url + "?frame=1", tmp_path / "live.png", budget_ms=15000)
+        assert_drawn(img, "live review page")
+        dom = dump_dom(chromium, url + "?frame=1", tmp_path)
+        assert 'id="prox-frame" data-frame="1"' in dom
     finally:
         proc.terminate()
         proc.wait(timeout=30)
+
+
+def test_host_is_opt_in_and_warned(results, tmp_path):
+    """--host 0.0.0.0 serves on every interface only when asked, with a warning."""
+    port = _free_port()
+    r = subprocess.run([sys.executable, str(ROOT / "programs" / "view.py"), str(results), "--no-browser", "--host",
+                        "0.0.0.0", "--port", str(port), "--serve-seconds", "0.5", "--body-faces", "300",
+                        "--scene-faces", "2000", "--no-images"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "warning: serving on 0.0.0.0" in r.stderr and "no authentication" in r.stderr
+    assert f"review: http://127.0.0.1:{port}/" in r.stdout
 
 
 def test_html_hides_other_frames_until_played(results, tmp_path):
@@ -147,35 +161,73 @@ def test_html_hides_other_frames_until_played(results, tmp_path):
     assert len(compact) < len(full)
 
 
-def _blue_centroid(img: np.ndarray) -> tuple[float, int]:
+def _blue_mask(img: np.ndarray) -> np.ndarray:
     hsv = cv2.cvtColor(img, cv2.COLOR_BGR2HSV).astype(int)
     m = (hsv[..., 1] > 60) & (hsv[..., 2] > 60) & (hsv[..., 0] >= 98) & (hsv[..., 0] <= 116)
+    m[: PANEL[1], : PANEL[0]] = False  # the panel's legend swatch is blue too
+    return m
+
+
+def _blue_centroid(img: np.ndarray) -> tuple[float, int]:
+    m = _blue_mask(img)
     xs = np.nonzero(m)[1]
     return (float(xs.mean()) if len(xs) else float("nan")), int(m.sum())
 
 
+PANEL = (400, 360)  # px: the review panel (top left) fits in this box at 1280 x 800
+
+
+def _panel_mask(img: np.ndarray) -> np.ndarray:
+    """The panel and Meshcat's "Open Controls" bar: not the 3D view."""
+    m = np.zeros(img.shape[:2], dtype=bool)
+    m[: PANEL[1], : PANEL[0]] = True
+    m[:24, img.shape[1] - 260:] = True
+    return m
+
+
+def _dilate(mask: np.ndarray, px: int = 6) -> np.ndarray:
+    return cv2.dilate(mask.astype(np.uint8), np.ones((2 * px + 1, 2 * px + 1), np.uint8)) > 0
+
+
+def dump_dom(chromium: str, url: str, tmp: Path, budget_ms: int = 10000) -> str:
+    """The page's DOM after its scripts ran (headless Chromium --dump-dom)."""
+    profile = tmp / "profile_dom"
+    try:
+        r = subprocess.run([chromium, *FLAGS, f"--user-data-dir={profile}", f"--virtual-time-budget={budget_ms}",
+                            "--dump-dom", url], capture_output=True, text=True, timeout=90)
+    finally:
+        shutil.rmtree(profile, ignore_errors=True)
+    return r.stdout
+
+
 def test_static_html_timeline_seeks_frames(chromium, results, tmp_path):
-    """Seeking the viewer's animator (as the time scrubber does) shows the chosen frame's body."""
+    """?frame=k shows frame k's body: without follow it moves on screen (the scene does not); with
+    follow (the default) the view turns with it, so the body stays centred and the scene moves."""
     from prox_drake.viz import meshcat_view
     from prox_drake.viz.samples import long_review
 
     review = long_review(results, n_frames=3, step=0.6)  # frames 0.6 m apart along the camera's x
     html, _ = meshcat_view.static_html(review, body_faces=1500)
-    xs = []
-    for k in (0, 2):
-        # Virtual time does not run the animation clock, so seek explicitly -- right after the
-        # viewer loads the animation (a timer-based seek made headless Chromium hang at random).
-        js = ("<script>(function () { const a = viewer.animator, load = a.load.bind(a);"
-              " a.load = function (clips, options) { load(clips, options); a.pause();"
-              f" a.seek({k} / 30.0 + 0.001); viewer.set_dirty(); }}; }})();</script>")
-        i = html.rfind("</body>")
-        html_k = html[:i] + js + html[i:]
-        page = tmp_path / f"seek{k}.html"
-        page.write_text(html_k)
-        x, n = _blue_centroid(screenshot(chromium, page.as_uri(), tmp_path / f"seek{k}.png"))
-        assert n > 500, f"frame {k}: no body drawn"
-        xs.append(x)
-    assert abs(xs[1] - xs[0]) > 50, f"the body did not move between frames 0 and 2 (centroids {xs})"
+    page = tmp_path / "seek.html"
+    page.write_text(html)
+    shots = {}
+    for k, follow in ((0, 0), (2, 0), (2, 1)):
+        img = screenshot(chromium, page.as_uri() + f"?frame={k}&follow={follow}", tmp_path / f"seek{k}_{follow}.png")
+        x, n = _blue_centroid(img)
+        assert n > 500, f"frame {k} (follow={follow}): no body drawn"
+        assert colour_fractions(img)["scene"] > 0.05, f"frame {k} (follow={follow}): no scene drawn"
+        shots[k, follow] = (img, x)
+    (img0, x0), (img2, x2), (img2f, x2f) = shots[0, 0], shots[2, 0], shots[2, 1]
+    assert abs(x2 - x0) > 50, f"the body did not move between frames 0 and 2 (centroids {x0}, {x2})"
+    # The two frames differ where the body moved (not only somewhere): compare the blue masks.
+    b0, b2 = _blue_mask(img0), _blue_mask(img2)
+    assert (b0 ^ b2).sum() > 0.5 * max(b0.sum(), b2.sum()), "the body's pixels barely changed between frames"
+    # Without follow the scene stays put: outside both bodies the two shots agree.
+    rest = ~(_dilate(b0) | _dilate(b2) | _panel_mask(img0))
+    assert np.abs(img0.astype(int) - img2.astype(int))[rest].mean() < 6
+    # With follow the body sits near the centre of the view and the scene moved.
+    assert abs(x2f - img2f.shape[1] / 2) < 60 and abs(x2f - img2f.shape[1] / 2) < abs(x2 - img2.shape[1] / 2)
+    assert np.abs(img2f.astype(int) - img2.astype(int))[~_panel_mask(img2)].mean() > 6
 
 
 def test_compare_and_ground_truth_drawn_side_by_side(chromium, results, tmp_path):
@@ -204,7 +256,141 @@ def test_compare_and_ground_truth_drawn_side_by_side(chromium, results, tmp_path
     assert purple.sum() > 300, "the --compare body (purple) is not drawn"
 
 
-def test_view_cli_reports_bad_folders(tmp_path):
-    r = subprocess.run([sys.executable, str(ROOT / "programs" / "view.py"), str(tmp_path / "missing"), "--html",
-                        str(tmp_path / "x.html")], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2 and "view:" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+def _view(*args, cwd=None, timeout=300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(ROOT / "programs" / "view.py"), *map(str, args)], capture_output=True,
+                          text=True, timeout=timeout, cwd=cwd)
+
+
+def _one_line_error(r: subprocess.CompletedProcess, *words: str) -> None:
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = [line for line in r.stderr.strip().splitlines() if "INFO:drake" not in line]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "Traceback" not in r.stderr, r.stderr
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+
+
+def test_view_cli_reports_bad_input(results, tmp_path):
+    """Bad folders, --frames and --html DIR end in one 'error:' line and exit 2."""
+    _one_line_error(_view(tmp_path / "missing", "--html", tmp_path / "x.html"), "missing", "not a results folder")
+    _one_line_error(_view(results, "--frames", "abc", "--html", tmp_path / "x.html"), "--frames 'abc'")
+    _one_line_error(_view(results, "--frames", "0:2:0", "--html", tmp_path / "x.html"), "--frames")
+    _one_line_error(_view(results, "--html", tmp_path), str(tmp_path), "directory")
+    assert not (tmp_path / "x.html").exists()
+
+
+@pytest.fixture(scope="session")
+def fitted(results, tmp_path_factory) -> Path:
+    """A real (quick) fit of the first two frames of the browser tests' dataset: OUT/REC."""
+    ds = Path(__import__("json").loads((results / "config.json").read_text())["dataset"])
+    out = tmp_path_factory.mktemp("viz_fit") / "out"
+    r = subprocess.run([sys.executable, str(ROOT / "programs" / "fit.py"), "--dataset", str(ds), "--recording",
+                        results.name, "--mode", "rgb", "--solver", "gn", "--frames", "0:2", "--out", str(out),
+                        "--quiet"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return out / results.name
+
+
+def test_moved_results_still_show_the_scene(chromium, fitted, tmp_path):
+    """The fit's config.json names the dataset absolutely: moved results viewed from another
+    directory still find the scene; a path relative to config.json's folder works as a fallback;
+    a dataset that cannot be found is an error naming config.json (or --no-scene says so)."""
+    import json
+
+    config = json.loads((fitted / "config.json").read_text())
+    assert Path(config["dataset"]).is_absolute()
+    moved = tmp_path / "moved" / "runs"
+    shutil.copytree(fitted.parent, moved)
+    rec = moved / fitted.name
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    html = elsewhere / "r.html"
+    r = _view(rec, "--html", html, "--body-faces", "1500", cwd=elsewhere)
+    assert r.returncode == 0, r.stderr
+    assert "scene 0 faces" not in r.stdout and int(r.stdout.split(" faces)")[0].rsplit("scene ", 1)[1]) > 1000
+    img = screenshot(chromium, html.as_uri(), tmp_path / "moved.png")
+    assert_drawn(img, "moved results")
+
+    # An older run's relative path: found relative to config.json's folder.
+    ds = Path(config["dataset"])
+    config["dataset"] = os.path.relpath(ds, rec)
+    (rec / "config.json").write_text(json.dumps(config))
+    r = _view(rec, "--html", html, "--body-faces", "300", "--scene-faces", "2000", "--no-images", cwd=elsewhere)
+    assert r.returncode == 0 and "scene 0 faces" not in r.stdout, r.stdout + r.stderr
+
+    # Nowhere to be found: an error naming config.json and the paths tried, unless --no-scene.
+    config["dataset"] = str(tmp_path / "gone" / ds.name)
+    (rec / "config.json").write_text(json.dumps(config))
+    r = _view(rec, "--html", html, cwd=elsewhere)
+    _one_line_error(r, str(rec / "config.json"), str(tmp_path / "gone" / ds.name), "--dataset", "--no-scene")
+    r = _view(rec, "--html", html, "--no-scene", "--body-faces", "300", cwd=elsewhere)
+    assert r.returncode == 0 and "(not shown)" in r.stdout and "scene 0 faces" in r.stdout, r.stdout + r.stderr
+    r = _view(rec, "--html", html, "--dataset", ds, "--body-faces", "300", "--scene-faces", "2000", "--no-images",
+              cwd=elsewhere)
+    assert r.returncode == 0 and "scene 0 faces" not in r.stdout, r.stdout + r.stderr
+
+
+def test_page_shows_the_current_frames_numbers_and_toggles(chromium, fitted, tmp_path):
+    """At ?frame=1 the panel names frame 1 and shows its numbers (as review.frame_numbers computes
+    them from the fit); the toggles and view buttons exist, and hiding the fit removes the blue."""
+    from prox_drake.viz.review import frame_numbers, load_review
+
+    review = load_review(fitted)
+    numbers = frame_numbers(review)
+    assert len(numbers) == 2 and all(nb.reprojection_px is not None and nb.penetration_mm is not None
+                                     and nb.contact_share is not None for nb in numbers)
+    plots = tmp_path / "plots"
+    plots.mkdir()
+    cv2.imwrite(str(plots / "pje.png"), np.full((40, 60, 3), 255, np.uint8))
+    html = tmp_path / "n.html"
+    r = _view(fitted, "--html", html, "--body-faces", "1500", "--plots", plots)
+    assert r.returncode == 0, r.stderr
+    dom = dump_dom(chromium, html.as_uri() + "?frame=1", tmp_path)
+    nb = numbers[1]
+    assert f'data-frame="1">frame 1 / 1  {review.frames[1].name}<' in dom
+    assert f">{nb.reprojection_px:.1f} px ({nb.n_keypoints} keypoints)<" in dom
+    assert f">{nb.penetration_mm:.1f} mm<" in dom
+    assert f">{100 * nb.contact_share:.0f} % of contact vertices<" in dom
+    assert nb.status and f'id="prox-status">{nb.status}' in dom
+    for button in ("prox-toggle-fit", "prox-toggle-scene", "prox-toggle-rays", "prox-follow", "prox-camera-view"):
+        assert f'id="{button}"' in dom, button
+    assert 'id="prox-legend"' in dom and 'title="pje.png"' in dom  # legend and the plots
+    if numbers[0].reprojection_px != numbers[1].reprojection_px:
+        assert f">{numbers[0].reprojection_px:.1f} px" not in dom.split('id="prox-numbers"')[1].split("</table>")[0]
+    shown = screenshot(chromium, html.as_uri() + "?frame=1", tmp_path / "shown.png")
+    hidden = screenshot(chromium, html.as_uri() + "?frame=1&hide=fit", tmp_path / "hidden.png")
+    assert _blue_mask(shown).sum() > 500 and _blue_mask(hidden).sum() < 50
+    assert colour_fractions(hidden)["scene"] > 0.05
+
+
+def test_recording_camera_view_shows_the_colour_frame(chromium, fitted, tmp_path):
+    """?view=camera looks through the recording camera: with the scene and rays hidden the colour
+    frame fills the view behind the body, registered with it (the body's blue sits where the fit
+    projects), and the screenshot matches the colour image outside the body."""
+    from prox_drake.viz.review import load_review
+
+    review = load_review(fitted)
+    html = tmp_path / "cam.html"
+    r = _view(fitted, "--html", html, "--body-faces", "1500")
+    assert r.returncode == 0, r.stderr
+    img = screenshot(chromium, html.as_uri() + "?frame=1&view=camera&hide=scene,rays", tmp_path / "cam.png")
+    cam, fr = review.camera, review.frames[1]
+    H, W = img.shape[:2]
+    s = H / cam.height  # the view's vertical field of view is the camera's, centred on the optical axis
+
+    def to_window(uv):
+        return np.stack([W / 2 + (uv[:, 0] - cam.cx) * s, H / 2 + (uv[:, 1] - cam.cy) * s], axis=1)
+
+    blue = _blue_mask(img)
+    assert blue.sum() > 500, "no body in the camera view"
+    ys, xs = np.nonzero(blue)
+    uv, _ = cam.project(fr.vertices)
+    expected = to_window(uv)
+    inside = (expected[:, 0] > PANEL[0]) | (expected[:, 1] > PANEL[1])
+    assert abs(xs.mean() - expected[inside, 0].mean()) < 25 and abs(ys.mean() - expected[inside, 1].mean()) < 25
+    # The colour frame as the window shows it: scaled by s, principal point at the centre.
+    color = review.dataset.read_color(review.recording, fr.name)
+    M = np.array([[s, 0, W / 2 - cam.cx * s], [0, s, H / 2 - cam.cy * s]])
+    want = cv2.warpAffine(color, M, (W, H), flags=cv2.INTER_AREA)
+    rest = ~(_dilate(blue, 12) | _panel_mask(img))
+    err = np.abs(img.astype(int) - want.astype(int)).mean(axis=2)[rest].mean()
+    assert err < 25, f"the view does not show the colour frame (mean |diff| {err:.1f})"
