@@ -139,7 +139,7 @@ def test_host_is_opt_in_and_warned(results, tmp_path):
     """--host 0.0.0.0 serves on every interface only when asked, with a warning."""
     port = _free_port()
     r = subprocess.run([sys.executable, str(ROOT / "programs" / "view.py"), str(results), "--no-browser", "--host",
-                        "0.0.0.0", "--port", str(port), "--serve-seconds", "0.5", "--body-faces", "300",
+                        "0.0.0.0", "--port", str(port), "--serve-seconds", "0.5", "--frames", "0", "--body-faces", "300",
                         "--scene-faces", "2000", "--no-images"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "warning: serving on 0.0.0.0" in r.stderr and "no authentication" in r.stderr
@@ -393,4 +393,4 @@ def test_recording_camera_view_shows_the_colour_frame(chromium, fitted, tmp_path
     want = cv2.warpAffine(color, M, (W, H), flags=cv2.INTER_AREA)
     rest = ~(_dilate(blue, 12) | _panel_mask(img))
     err = np.abs(img.astype(int) - want.astype(int)).mean(axis=2)[rest].mean()
-    assert err < 25, f"the view does not show the colour frame (mean |diff| {err:.1f})"
+    assert err < 15, f"the view does not show the colour frame (mean |diff| {err:.1f})"
