@@ -139,8 +139,8 @@ def test_host_is_opt_in_and_warned(results, tmp_path):
     """--host 0.0.0.0 serves on every interface only when asked, with a warning."""
     port = _free_port()
     r = subprocess.run([sys.executable, str(ROOT / "programs" / "view.py"), str(results), "--no-browser", "--host",
-                        "0.0.0.0", "--port", str(port), "--serve-seconds", "0.5", "--frames", "0", "--body-faces", "300",
-                        "--scene-faces", "2000", "--no-images"], capture_output=True, text=True, timeout=300)
+                        "0.0.0.0", "--port", str(port), "--serve-seconds", "0.5", "--frames", "0",
+                        "--body-faces", "300", "--scene-faces", "2000", "--no-images"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "warning: serving on 0.0.0.0" in r.stderr and "no authentication" in r.stderr
     assert f"review: http://127.0.0.1:{port}/" in r.stdout

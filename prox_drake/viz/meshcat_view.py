@@ -445,7 +445,8 @@ def static_html(review: Review, compact: bool = True, images: bool = True, plots
     del meshcat
     if sink is not None:
         html = sink.inject(html)
-    data = page_data(review, None if scan is None else np.asarray(scan.vertices), fps=kwargs["fps"], images=images, plots=plots, eye=eye)
+    data = page_data(review, None if scan is None else np.asarray(scan.vertices), fps=kwargs["fps"], images=images,
+                     plots=plots, eye=eye)
     end = html.rfind("</body>")
     panel = _PANEL_JS.replace("__REVIEW__", json.dumps(data).replace("</", "<\\/"))
     html = html[:end] + panel + html[end:]

@@ -137,8 +137,6 @@ class Review:
     gt_faces: np.ndarray | None = None
     sdf: object | None = None
 
-    scene_required: bool = True
-
     def vertex_states(self, vertices: np.ndarray, contact_mask: np.ndarray | None = None) -> np.ndarray:
         """(V, 3) body vertices -> (V,) int states (FREE / CONTACT / PENETRATING)."""
         return vertex_states(self.sdf(vertices) if self.sdf is not None else None,
@@ -304,7 +302,7 @@ def load_review(results: str | os.PathLike, recording: str | None = None, frames
                          "bodies alone")
     review = Review(recording=rec, scene=scene, dataset=ds, camera=ds.camera(scene) if ds else None,
                     scene_mesh_path=mesh_path if mesh_path is not None and mesh_path.is_file() else None,
-                    faces=faces, contact_mask=contact_mask, scene_required=require_scene)
+                    faces=faces, contact_mask=contact_mask)
     for name in names:
         res = first if name == names[0] else read_frame_result(out, rec, name)
         success = res.metadata.get("success")
