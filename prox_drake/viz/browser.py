@@ -2,8 +2,8 @@
 
 Flags as measured in the project notes: plain ``--headless --disable-gpu`` renders WebGL; the
 SwiftShader pair is the fallback.  Virtual time (``--virtual-time-budget``) lets the page load
-its embedded messages before the shot; it does not run the animation clock (the first frame is
-shown).
+its embedded messages before the shot; it does not run the animation clock, so the shot shows the
+frame the page starts on (the review page's ``?frame=k``, default 0).
 """
 
 from __future__ import annotations
