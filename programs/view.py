@@ -123,6 +123,10 @@ def main(argv: list[str] | None = None) -> int:
         return _error(str(exc))
     url = server.url
     print(f"review: {url}  ({summary}; Ctrl-C to stop)", flush=True)
+    if args.host in ("0.0.0.0", "::", ""):
+        import socket
+
+        print(f"on the network: http://{socket.gethostname()}:{server.port}/", flush=True)
     if not args.no_browser:
         webbrowser.open(url)
     try:
