@@ -331,7 +331,7 @@ def test_moved_results_still_show_the_scene(chromium, fitted, tmp_path):
 
 def test_page_shows_the_current_frames_numbers_and_toggles(chromium, fitted, tmp_path):
     """At ?frame=1 the panel names frame 1 and shows its numbers (as review.frame_numbers computes
-    them from the fit); the toggles and view buttons exist, and hiding the fit removes the blue."""
+    them from the fit); the toggles, view buttons, legend and plots exist; ?hide=fit hides the fit."""
     from prox_drake.viz.review import frame_numbers, load_review
 
     review = load_review(fitted)
@@ -356,10 +356,8 @@ def test_page_shows_the_current_frames_numbers_and_toggles(chromium, fitted, tmp
     assert 'id="prox-legend"' in dom and 'title="pje.png"' in dom  # legend and the plots
     if numbers[0].reprojection_px != numbers[1].reprojection_px:
         assert f">{numbers[0].reprojection_px:.1f} px" not in dom.split('id="prox-numbers"')[1].split("</table>")[0]
-    shown = screenshot(chromium, html.as_uri() + "?frame=1", tmp_path / "shown.png")
     hidden = screenshot(chromium, html.as_uri() + "?frame=1&hide=fit", tmp_path / "hidden.png")
-    assert _blue_mask(shown).sum() > 500 and _blue_mask(hidden).sum() < 50
-    assert colour_fractions(hidden)["scene"] > 0.05
+    assert _blue_mask(hidden).sum() < 50 and colour_fractions(hidden)["scene"] > 0.05  # ?hide= as the toggle
 
 
 def test_recording_camera_view_shows_the_colour_frame(chromium, fitted, tmp_path):
@@ -394,3 +392,128 @@ def test_recording_camera_view_shows_the_colour_frame(chromium, fitted, tmp_path
     rest = ~(_dilate(blue, 12) | _panel_mask(img))
     err = np.abs(img.astype(int) - want.astype(int)).mean(axis=2)[rest].mean()
     assert err < 15, f"the view does not show the colour frame (mean |diff| {err:.1f})"
+
+
+class DevTools:
+    """A headless Chromium page driven over the DevTools protocol (tornado's websocket client):
+    real clicks and reads of the page's state, which --screenshot / --dump-dom cannot do."""
+
+    def __init__(self, chromium: str, tmp: Path):
+        import re
+
+        from tornado.ioloop import IOLoop
+
+        self.loop = IOLoop()
+        self.profile = tmp / "profile_cdp"
+        self.proc = subprocess.Popen([chromium, *FLAGS, f"--user-data-dir={self.profile}", "--remote-debugging-port=0",
+                                      "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        port = None
+        for line in self.proc.stderr:
+            m = re.search(r"DevTools listening on ws://127\.0\.0\.1:(\d+)/", line)
+            if m:
+                port = int(m.group(1))
+                break
+        assert port, "chromium printed no DevTools address"
+        import json
+        import urllib.request
+
+        for _ in range(50):
+            pages = [t for t in json.loads(urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list").read())
+                     if t.get("type") == "page"]
+            if pages:
+                break
+        self.ws = self.loop.run_sync(lambda: __import__("tornado.websocket").websocket.websocket_connect(
+            pages[0]["webSocketDebuggerUrl"], max_message_size=1 << 28), timeout=30)
+        self.next_id = 0
+
+    def call(self, method: str, timeout: float = 60, **params) -> dict:
+        import json
+
+        self.next_id += 1
+        mid = self.next_id
+
+        async def go():
+            await self.ws.write_message(json.dumps({"id": mid, "method": method, "params": params}))
+            while True:
+                msg = json.loads(await self.ws.read_message())
+                if msg.get("id") == mid:
+                    return msg
+
+        msg = self.loop.run_sync(go, timeout=timeout)
+        assert "error" not in msg, msg
+        return msg["result"]
+
+    def js(self, expression: str):
+        r = self.call("Runtime.evaluate", expression=expression, returnByValue=True, awaitPromise=True)
+        assert "exceptionDetails" not in r, r
+        return r["result"].get("value")
+
+    def wait(self, expression: str, seconds: float = 60) -> None:
+        import time
+
+        t_end = time.monotonic() + seconds
+        while not self.js(f"Boolean({expression})"):
+            assert time.monotonic() < t_end, f"timed out waiting for {expression}"
+            time.sleep(0.2)
+
+    def shot(self) -> np.ndarray:
+        import base64
+
+        self.js("new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")  # let it render
+        data = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
+        return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+
+    def close(self) -> None:
+        self.ws.close()
+        self.proc.terminate()
+        self.proc.wait(timeout=30)
+        self.loop.close()
+        shutil.rmtree(self.profile, ignore_errors=True)
+
+
+def test_panel_buttons_click(chromium, fitted, tmp_path):
+    """Clicking the panel's buttons: next frame changes the frame label and numbers, the fit toggle
+    hides and shows the body, the camera button moves the eye to the recording camera's centre with
+    its field of view (and back)."""
+    from prox_drake.viz.review import frame_numbers, load_review
+
+    review = load_review(fitted)
+    nb = frame_numbers(review)
+    html = tmp_path / "click.html"
+    r = _view(fitted, "--html", html, "--body-faces", "1500")
+    assert r.returncode == 0, r.stderr
+    page = DevTools(chromium, tmp_path)
+    try:
+        page.call("Page.navigate", url=html.as_uri())
+        page.wait("window.viewer && viewer.animator.actions.length > 0 && document.getElementById('prox-frame')")
+        click = lambda button: page.js(f"document.getElementById('{button}').click()")  # noqa: E731
+        frame = lambda: page.js("document.getElementById('prox-frame').dataset.frame")  # noqa: E731
+        page.wait("document.getElementById('prox-frame').dataset.frame === '0'")
+        assert page.js("document.getElementById('prox-reproj').textContent").startswith(f"{nb[0].reprojection_px:.1f} px")
+        click("prox-next")
+        page.shot()
+        assert frame() == "1"
+        assert page.js("document.getElementById('prox-reproj').textContent").startswith(f"{nb[1].reprojection_px:.1f} px")
+        assert page.js("viewer.animator.time") == 1 and not page.js("viewer.animator.playing")
+        shown = page.shot()
+        assert _blue_mask(shown).sum() > 500
+        click("prox-toggle-fit")
+        assert page.js("viewer.scene_tree.find(['review', 'fit']).object.visible") is False
+        assert _blue_mask(page.shot()).sum() < 50 and "on" not in page.js(
+            "document.getElementById('prox-toggle-fit').className")
+        click("prox-toggle-fit")
+        assert _blue_mask(page.shot()).sum() > 500
+        click("prox-camera-view")
+        page.shot()
+        cam = review.camera
+        eye = page.js("viewer.camera.position.toArray()")
+        p = cam.p_WC
+        np.testing.assert_allclose(eye, [p[0], p[2], -p[1]], atol=1e-6)  # W -> the camera's y-up parent frame
+        fov = page.js("viewer.camera.fov")
+        assert fov == pytest.approx(np.degrees(2 * np.arctan(cam.height / (2 * cam.fy))))
+        assert page.js("viewer.scene_tree.find(['review', 'image']).object.children[0].visible") is True
+        click("prox-camera-view")
+        page.shot()
+        assert page.js("viewer.camera.fov") == 75 and not np.allclose(page.js("viewer.camera.position.toArray()"), eye)
+    finally:
+        page.close()
