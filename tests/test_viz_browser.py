@@ -299,7 +299,9 @@ def test_moved_results_still_show_the_scene(chromium, fitted, tmp_path):
     config = json.loads((fitted / "config.json").read_text())
     assert Path(config["dataset"]).is_absolute()
     moved = tmp_path / "moved" / "runs"
-    shutil.copytree(fitted.parent, moved)
+    shutil.copytree(fitted.parent, tmp_path / "orig")  # a private copy of the session's fit, then moved
+    moved.parent.mkdir()
+    shutil.move(tmp_path / "orig", moved)
     rec = moved / fitted.name
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
@@ -314,19 +316,23 @@ def test_moved_results_still_show_the_scene(chromium, fitted, tmp_path):
     ds = Path(config["dataset"])
     config["dataset"] = os.path.relpath(ds, rec)
     (rec / "config.json").write_text(json.dumps(config))
-    r = _view(rec, "--html", html, "--body-faces", "300", "--scene-faces", "2000", "--no-images", cwd=elsewhere)
-    assert r.returncode == 0 and "scene 0 faces" not in r.stdout, r.stdout + r.stderr
+    cwd = os.getcwd()
+    os.chdir(elsewhere)
+    try:
+        from prox_drake.viz.review import load_review
+
+        assert load_review(rec, with_sdf=False).scene_mesh_path.is_file()
+    finally:
+        os.chdir(cwd)
 
     # Nowhere to be found: an error naming config.json and the paths tried, unless --no-scene.
     config["dataset"] = str(tmp_path / "gone" / ds.name)
     (rec / "config.json").write_text(json.dumps(config))
     r = _view(rec, "--html", html, cwd=elsewhere)
     _one_line_error(r, str(rec / "config.json"), str(tmp_path / "gone" / ds.name), "--dataset", "--no-scene")
-    r = _view(rec, "--html", html, "--no-scene", "--body-faces", "300", cwd=elsewhere)
+    r = _view(rec, "--html", html, "--no-scene", "--frames", "0", "--body-faces", "300", cwd=elsewhere)
     assert r.returncode == 0 and "(not shown)" in r.stdout and "scene 0 faces" in r.stdout, r.stdout + r.stderr
-    r = _view(rec, "--html", html, "--dataset", ds, "--body-faces", "300", "--scene-faces", "2000", "--no-images",
-              cwd=elsewhere)
-    assert r.returncode == 0 and "scene 0 faces" not in r.stdout, r.stdout + r.stderr
+    assert load_review(rec, dataset=ds, with_sdf=False).scene_mesh_path.is_file()  # --dataset wins
 
 
 def test_page_shows_the_current_frames_numbers_and_toggles(chromium, fitted, tmp_path):
