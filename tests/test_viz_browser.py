@@ -245,6 +245,9 @@ def test_compare_and_ground_truth_drawn_side_by_side(chromium, results, tmp_path
     assert r.returncode == 0, r.stderr
     text = html.read_text()
     assert '"kind": "gt"' in text and '"kind": "compare"' in text
+    # One-click toggles for both (the panel's layer list, embedded in the page).
+    assert '"key": "gt", "label": "ground truth", "path": "/review/gt"' in text
+    assert '"key": "compare", "label": "second run", "path": "/review/compare"' in text
     img = screenshot(chromium, html.as_uri(), tmp_path / "cmp.png")
     assert colour_fractions(img)["scene"] > 0.05
     # Here the fit *is* the ground truth, so the translucent teal ground truth covers it.
