@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
 
     t0 = time.perf_counter()
     review = load_review(results / rec, gt=True)
-    html, stats = static_html(review)
+    html, stats = static_html(review, plots=sorted((out / "plots" / rec).glob("*.png")))  # the page links the figures
     (out / "review.html").write_text(html)
     written = write_overlays(review, out / "overlays")
     step(f"review -> {out / 'review.html'} ({len(html.encode()) / 1e6:.1f} MB, {stats.n_frames} frames; "

@@ -16,7 +16,7 @@ URL parameters: ?frame=K&follow=0&view=camera&hide=scene.  Red: body vertices in
 (sdf < -1 cm); green: contact vertices in contact (|sdf| < 2 cm); blue: the fit; teal: the
 ground truth (--gt); purple: the --compare run.  The dataset comes from the run's config.json
 (or --dataset); without its scene the viewer stops (--no-scene shows the bodies alone).  PNG
-plots in OUT/REC/plots or OUT/plots (or --plots DIR) are shown as thumbnails.
+plots in OUT/REC/plots, OUT/plots[/REC] (evaluate.py --plots) or --plots DIR[/REC] are shown as thumbnails.
 """
 
 from __future__ import annotations
@@ -37,9 +37,10 @@ def _error(message: str) -> int:
 
 
 def _plots(args, out: Path, rec: str) -> list[Path]:
-    folders = [args.plots] if args.plots else [out / rec / "plots", out / "plots"]
-    for folder in folders:
-        if folder.is_dir():
+    # evaluate.py --plots DIR writes DIR/<rec>/*.png; a flat folder of PNGs works too.
+    bases = [args.plots] if args.plots else [out / rec / "plots", out / "plots", out.parent / "plots"]
+    for folder in [f for base in bases for f in (base / rec, base)]:
+        if folder.is_dir() and any(folder.glob("*.png")):
             return sorted(folder.glob("*.png"))
     return []
 
