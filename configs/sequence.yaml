@@ -8,23 +8,26 @@
 # section, whose last stage's weights are the window program's), section fit: -> FitConfig; the
 # values are the library defaults, so this file equals SequenceConfig(frame=FitConfig(mode="prox")).
 # Window length and overlap: LEMO uses 100 and 30; 30 and 10 measured better here
-# (benchmarks/RESULTS.md).
+# (benchmarks/RESULTS.md).  They are frame counts; every temporal weight and threshold is in
+# seconds (the weights are the former per-frame ones at 30 fps: w * (1/30)^4 for accelerations,
+# w * (1/30)^2 for velocities), with frame times from the names' timestamps or fps.
 
 sequence:
   window: 30  # window length (frames)
   overlap: 10  # frames shared by neighbouring windows
   pinned: null  # frames at a window's start fixed to the previous window (null: those it output)
-  keypoint_accel: 300000.0  # weight of 'smooth keypoints' (per (m/frame^2)^2)
-  pose_accel: 30.0  # weight of 'smooth pose' (per rad^2 / m^2 of second difference)
-  contact_static: 3000.0  # weight of 'contact static' (per m^2 of sliding per frame)
+  fps: 30.0  # frame rate (Hz) when frame names carry no PROX timestamps (time = frame number / fps)
+  keypoint_accel: 0.37037037037037035  # weight of 'smooth keypoints' per (m/s^2)^2 (3e5 / 30^4)
+  pose_accel: 3.7037037037037037e-05  # weight of 'smooth pose' per (rad/s^2)^2, (m/s^2)^2 (30 / 30^4)
+  contact_static: 3.3333333333333335  # weight of 'contact static' per (m/s)^2 of sliding (3e3 / 30^2)
   contact_threshold: 0.02  # SDF value (m) below which a vertex counts as in contact
   iterations: 15  # Gauss-Newton iterations per window and active-set round
   rounds: 3  # at most this many active-set rounds
   ftol: 0.001  # relative cost decrease at which a window's solve stops
   track_iterations: 12  # Gauss-Newton iterations per tracked frame
-  init_jump: 0.15  # per-frame starts in short runs between jumps above this (m/frame) are dropped
+  init_jump: 4.5  # per-frame starts in short runs between jumps faster than this (m/s) are dropped
   init_min_run: 5  #   ... runs shorter than this many frames (0: off)
-  init_sigma: 2.0  # Gaussian filter of the per-frame starts over time (frames; 0: off)
+  init_sigma: 0.06666666666666667  # Gaussian filter of the per-frame starts over time (s, 2/30; 0: off)
   contact_parts: ['L_Leg', 'R_Leg', 'gluteus']  # parts of the contact-static term (LEMO: feet and gluteus)
   contact_vertices: 200  # their farthest-point sample size
   mode_candidates: []  # start poses each window is also solved from (e.g. [sit])

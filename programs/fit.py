@@ -64,6 +64,9 @@ def parse_args(argv=None):
                         "the solver of the per-frame tracking that initialises them)")
     p.add_argument("--window", type=int, default=30, help="--sequence: window length in frames")
     p.add_argument("--overlap", type=int, default=10, help="--sequence: frames shared by neighbouring windows")
+    p.add_argument("--fps", type=float, default=30.0,
+                   help="--sequence: frame rate (Hz) of recordings whose frame names carry no PROX timestamps "
+                        "(time = frame number / fps; with timestamps, the nominal rate; default 30)")
     p.add_argument("--iterations", type=int, default=15,
                    help="--sequence: Gauss-Newton iterations per window and active-set round")
     p.add_argument("--init-results", type=Path, default=None,
@@ -99,7 +102,7 @@ def main(argv=None) -> int:
                 return tuple(t.strip() for t in text.split(",") if t.strip() not in ("", "none"))
 
             seq_config = section(args, "sequence", SequenceConfig, {
-                "window": "window", "overlap": "overlap", "iterations": "iterations",
+                "window": "window", "overlap": "overlap", "iterations": "iterations", "fps": "fps",
                 "track_candidates": ("track_candidates", tracks)}, frame=config)
         for rec in recordings:
             if args.sequence:

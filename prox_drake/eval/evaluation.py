@@ -40,7 +40,6 @@ Choices (documented here because they change the numbers):
 from __future__ import annotations
 
 import json
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -49,7 +48,7 @@ import numpy as np
 
 from prox_drake.errors import InputError
 from prox_drake.eval import metrics as M
-from prox_drake.io.dataset import scene_of
+from prox_drake.io.dataset import frame_numbers, frame_timestamps, scene_of
 from prox_drake.io.ground_truth import GroundTruth, ground_truth_dir, ground_truth_frames, read_ground_truth
 from prox_drake.io.results import FrameResult, read_frame_result, result_frames, result_path
 
@@ -58,8 +57,6 @@ FOOT_CONTACT_RADIUS = 0.05  # m: a foot keypoint is in contact when a contact ve
 NOT_CONSECUTIVE = "n/a (frames not consecutive)"
 DT_TOLERANCE = 0.5  # a timestamp step outside (1 +- this) x the recording's median splits a run
 RATE_TOLERANCE = 0.1  # timestamps override step / fps when their mean step differs by more
-_FRAME_NUMBER = re.compile(r"frame_(\d+)")
-_TIMESTAMP = re.compile(r"__(\d+)\.(\d+)\.(\d+)\.(\d+)$")
 
 SUMMARY_COLUMNS = (
     ("n_frames", "frames", "{:d}"),
@@ -108,22 +105,6 @@ def load_scene_sdf(dataset_dir: str | Path, scene: str) -> M.SDF:
     except ImportError as exc:
         raise InputError(None, f"scene SDF support is unavailable ({exc}); rerun with --no-scene") from None
     return sdf_callable(SDFGrid.load_prox(Path(dataset_dir) / "sdf", scene))
-
-
-def frame_numbers(frames: list[str]) -> list[int]:
-    """Frame numbers from ``..._frame_<N>...`` names; positions if any name has none."""
-    found = [_FRAME_NUMBER.search(f) for f in frames]
-    if all(found):
-        return [int(m.group(1)) for m in found]
-    return list(range(len(frames)))
-
-
-def frame_times(frames: list[str]) -> np.ndarray | None:
-    """Seconds from PROX's ``..__HH.MM.SS.mmm`` name suffix; None unless every name has one."""
-    found = [_TIMESTAMP.search(f) for f in frames]
-    if not frames or not all(found):
-        return None
-    return np.array([int(m[1]) * 3600 + int(m[2]) * 60 + int(m[3]) + int(m[4]) / 1000.0 for m in found])
 
 
 def consecutive_runs(frames: list[str]) -> tuple[list[list[int]], int]:
@@ -175,7 +156,7 @@ def sequence_runs(frames: list[str], fps: float = 30.0, still: bool = False) -> 
     if still:
         return Runs([[i] for i in range(len(frames))], 1, [1.0 / fps] * len(frames), False, True)
     runs, step = consecutive_runs(frames)
-    times = frame_times(frames)
+    times = frame_timestamps(frames)
     if times is None:
         return Runs(runs, step, [step / fps] * len(runs))
     steps = np.concatenate([np.diff(times[r]) for r in runs if len(r) > 1] or [np.zeros(0)])

@@ -8,7 +8,10 @@ run is refused unless ``overwrite``).  Every selected frame gets a result, frame
 usable detection included: they are bridged by the temporal terms and flagged ``meta_bridged``
 (with the reason in ``meta_bridge_reason``).
 
-Windows follow ``sequence.window_plan``; each frame is written by exactly one window.  Resume:
+Windows follow ``sequence.window_plan``; each frame is written by exactly one window.  Frame
+times (seconds) come from the selected frames' names (``io.dataset.frame_times``: PROX
+timestamps, else frame number / ``SequenceConfig.fps``), so a frame selection with a step or a
+dropped frame is fitted at its real time steps.  Resume:
 a window whose kept frames all have results is skipped; the next window then reads its pinned
 frames and the sequence's shape back from those results, so a resumed run continues the
 same trajectory (its free overlap frames start from ``init``/tracking instead of the
@@ -40,6 +43,7 @@ from prox_drake.fit.sequence import (
     window_plan,
 )
 from prox_drake.io import FrameResult, ProxDataset, read_frame_result, result_done, write_frame_result
+from prox_drake.io.dataset import frame_times
 
 
 @dataclass
@@ -141,6 +145,7 @@ def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, con
 
     summary = SequenceSummary(rec)
     names = select_frames(dataset.frames(rec), frames)
+    times = frame_times(names, config.fps)  # seconds: the names' timestamps, else number / fps
     record = run_config(dataset, rec, model.name, config.frame, model_path=getattr(model, "path", None),
                         frames=frames, sequence=config, init_results=init_results,
                         keypoint_format=getattr(dataset, "keypoint_format", None))
@@ -194,9 +199,10 @@ def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, con
         init = None
         if init_results is not None:
             init = [_read_params(model, init_results, rec, f) for f in names[s:e]]
-        seed = seed_window(model, data, config, init, previous)
-        tracked = tracked_seeds(model, data, config, init, pinned, None if backward is None else backward[s:e])
-        params, report = fit_window_candidates(model, data, seed, config, pinned, shape, tracked)
+        seed = seed_window(model, data, config, init, previous, times[s:e])
+        tracked = tracked_seeds(model, data, config, init, pinned, None if backward is None else backward[s:e],
+                                times[s:e])
+        params, report = fit_window_candidates(model, data, seed, config, pinned, shape, tracked, times[s:e])
         if shape is None:
             shape = params[0].shape.copy()
         seconds = (time.perf_counter() - t0) / max(ke - ks, 1)

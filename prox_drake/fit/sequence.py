@@ -7,13 +7,25 @@ stage (keypoints, priors, joint-limit bounds, non-penetration rows, contact, dep
 in-front-of-camera row) is bound to its own frame's variables plus the shared shape
 (``blocks.FrameBlock``); temporal terms bind neighbouring frames:
 
-* ``smooth keypoints``: acceleration of the 3D BODY_25 keypoints,
-  ``sqrt(w) (k_{t-1} - 2 k_t + k_{t+1})`` (m/frame^2, world frame);
-* ``smooth pose``: ``sqrt(w)`` times the second difference of every frame variable;
+* ``smooth keypoints``: acceleration of the 3D BODY_25 keypoints, ``sqrt(w) a_t`` (m/s^2,
+  world frame; ``acceleration_coefficients``);
+* ``smooth pose``: ``sqrt(w)`` times the acceleration of every frame variable (m/s^2, rad/s^2);
 * ``contact static``: body vertices (feet, gluteus) in contact with the scene (scene SDF
   below 2 cm at both frames, decided at each evaluation as PROX decides contact) should not
-  move between frames: ``sqrt(w) (v_t - v_{t-1})`` (m) -- LEMO's friction idea, with contact
-  from the scene SDF rather than a floor plane.
+  move between frames: ``sqrt(w) (v_t - v_{t-1}) / h`` (m/s) -- LEMO's friction idea, with
+  contact from the scene SDF rather than a floor plane.
+
+Time is in seconds: frame t of a window at ``times[t]``, from the frame names' PROX
+timestamps or frame number / ``SequenceConfig.fps`` (``io.dataset.frame_times``), so the steps
+``h`` between frames may differ (a dropped frame is a longer step, not a pretended neighbour).
+Accelerations are the non-uniform second difference ``a_t = 2 / (h1 + h2) ((x_{t+1} - x_t) / h2
+- (x_t - x_{t-1}) / h1)`` (``h1 = t_t - t_{t-1}``, ``h2 = t_{t+1} - t_t``), exact for constant
+acceleration; velocities ``(x_t - x_{t-1}) / h``.  Each term is one residual per frame (or frame
+pair), weighted per (m/s^2)^2 and per (m/s)^2, so the same motion costs the same per frame at
+10 and at 30 fps, as every per-frame data term does.  The default weights are the former
+per-frame ones mapped at 30 fps (``w * (1/30)^4`` for accelerations, ``w * (1/30)^2`` for the
+velocity), so a 30 fps fit is unchanged.  Window length and overlap stay in frames (they are
+memory and compute units).
 
 The window is solved by the Gauss-Newton SQP of ``gn.py`` (one QP cost binding per frame row
 of the banded Hessian, non-penetration rows hard and elastic), with active-set rounds over
@@ -48,7 +60,7 @@ surface should not be charged for it.
 
 Frames without a usable detection (``None``) get no keypoint term but keep the priors and the
 scene terms (non-penetration, contact); the temporal terms bridge them, starting from an
-interpolation of their neighbours.
+interpolation of their neighbours (in time).
 """
 
 from __future__ import annotations
@@ -91,18 +103,28 @@ class SequenceConfig:
             69 mm with windows of 30 overlapping by 10, at about the same time per frame.
         pinned: frames at the start of a window fixed to the previous window's result
             (None: every frame the previous windows output, i.e. about half the overlap).
-        keypoint_accel: weight of ``smooth keypoints`` (per (m/frame^2)^2).
-        pose_accel: weight of ``smooth pose`` (per rad^2 / m^2 of second difference).
-        contact_static: weight of ``contact static`` (per m^2 of sliding per frame).
+            Both are frame counts (memory and compute units), not times.
+        fps: frame rate (Hz) of recordings whose frame names carry no timestamps (frame
+            number / fps; with timestamps, the nominal rate their period snaps to:
+            ``io.dataset.frame_times``).  ``programs/fit.py --fps``.
+        keypoint_accel: weight of ``smooth keypoints`` per frame, per (m/s^2)^2 (default 3e5 / 30^4:
+            the former 3e5 per (m/frame^2)^2 at 30 fps).
+        pose_accel: weight of ``smooth pose`` per frame, per (rad/s^2)^2 / (m/s^2)^2 (default
+            30 / 30^4: the former 30 per frame^-4 at 30 fps).
+        contact_static: weight of ``contact static`` per frame pair, per (m/s)^2 of sliding
+            (default 3e3 / 30^2: the former 3e3 per (m/frame)^2 at 30 fps).
         contact_threshold: SDF value (m) below which a vertex counts as in contact.
         iterations: Gauss-Newton iterations per window and active-set round; rounds: at most
             this many active-set rounds (vertices found penetrating are added as rows).
         ftol: relative cost decrease at which a window's Gauss-Newton solve stops.
         track_iterations: Gauss-Newton iterations per tracked frame.
         init_jump, init_min_run: per-frame starts in runs shorter than ``init_min_run`` frames
-            between jumps above ``init_jump`` m/frame are dropped (``consistent_init``; 0: off).
-        init_sigma: the per-frame starts are then Gaussian-filtered over time with this
-            standard deviation in frames (``smooth_params``; 0: off).
+            between jumps faster than ``init_jump`` m/s (mean keypoint displacement between
+            successive known frames over their time apart; default 4.5 m/s, the former 0.15 m
+            per frame at 30 fps) are dropped (``consistent_init``; 0: off).
+        init_sigma: the per-frame starts (and tracked seeds) are then Gaussian-filtered over
+            time with this standard deviation in seconds (``smooth_params``; default 2/30 s, the
+            former 2 frames at 30 fps; 0: off).
         contact_parts: parts for the contact-static term (LEMO: feet and gluteus);
             contact_vertices: their farthest-point sample size.
         mode_candidates: start poses (``body.start_poses``, e.g. ``("sit",)``) each window is
@@ -148,17 +170,18 @@ class SequenceConfig:
     window: int = 30
     overlap: int = 10
     pinned: int | None = None
-    keypoint_accel: float = 3e5
-    pose_accel: float = 30.0
-    contact_static: float = 3e3
+    fps: float = 30.0
+    keypoint_accel: float = 3e5 / 30.0**4
+    pose_accel: float = 30.0 / 30.0**4
+    contact_static: float = 3e3 / 30.0**2
     contact_threshold: float = 0.02
     iterations: int = 15
     rounds: int = 3
     ftol: float = 1e-3
     track_iterations: int = 12
-    init_jump: float = 0.15
+    init_jump: float = 0.15 * 30.0
     init_min_run: int = 5
-    init_sigma: float = 2.0
+    init_sigma: float = 2.0 / 30.0
     contact_parts: tuple[str, ...] = ("L_Leg", "R_Leg", "gluteus")
     contact_vertices: int = 200
     mode_candidates: tuple[str, ...] = ()
@@ -175,6 +198,8 @@ class SequenceConfig:
             raise ValueError(f"window must be at least 3 frames, got {self.window}")
         if self.overlap < 0:
             raise ValueError(f"overlap must be >= 0, got {self.overlap}")
+        if not self.fps > 0:
+            raise ValueError(f"fps must be positive, got {self.fps}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -266,11 +291,36 @@ class _Merged:
         return J
 
 
-class KeypointAcceleration:
-    """``smooth keypoints``: ``sqrt(w) (k_{t-1} - 2 k_t + k_{t+1})`` over three frames.
+def _times(n: int, fps: float = 30.0, times=None) -> np.ndarray:
+    """(n,) frame times in seconds: ``times`` checked (strictly increasing), else uniform at ``fps``."""
+    if times is None:
+        return np.arange(n) / float(fps)
+    t = np.asarray(times, float)
+    if t.shape != (n,):
+        raise ValueError(f"times must have one entry per frame ({n}), got shape {t.shape}")
+    if n > 1 and not np.all(np.diff(t) > 0):
+        raise ValueError("frame times must be strictly increasing")
+    return t
 
-    Residuals (75,) in m/frame^2 (BODY_25 keypoints, world frame) times ``sqrt(weight)``;
-    Jacobian (75, len(vars)) over the three frames' variables and the shared shape.
+
+def acceleration_coefficients(h1: float, h2: float) -> np.ndarray:
+    """(3,) coefficients (1/s^2) of the non-uniform second difference: the acceleration at the
+    middle of three samples ``h1`` then ``h2`` seconds apart is ``c @ (x_{t-1}, x_t, x_{t+1})``,
+    ``2 / (h1 + h2) ((x_{t+1} - x_t) / h2 - (x_t - x_{t-1}) / h1)`` (exact for constant
+    acceleration; ``(1, -2, 1) / h^2`` for equal steps)."""
+    h1, h2 = float(h1), float(h2)
+    if not (h1 > 0 and h2 > 0):
+        raise ValueError(f"time steps must be positive, got {h1}, {h2}")
+    return np.array([2.0 / (h1 * (h1 + h2)), -2.0 / (h1 * h2), 2.0 / (h2 * (h1 + h2))])
+
+
+class KeypointAcceleration:
+    """``smooth keypoints``: ``sqrt(w) a_t`` of the keypoints over three frames.
+
+    Residuals (75,): the BODY_25 keypoints' acceleration (m/s^2, world frame;
+    ``acceleration_coefficients`` of the two time steps ``steps`` (s)) times ``sqrt(weight)``
+    (weight per (m/s^2)^2); Jacobian (75, len(vars)) over the three frames' variables and the
+    shared shape.  ``steps`` defaults to 1 s each: the plain second difference.
 
     Attributes:
         states: three FitStates (frames t-1, t, t+1); index: their global index arrays.
@@ -278,14 +328,16 @@ class KeypointAcceleration:
 
     name = "smooth keypoints"
 
-    def __init__(self, states, index, weight):
+    def __init__(self, states, index, weight, steps=(1.0, 1.0)):
         self.states, self.index, self.weight = states, index, weight
+        self.steps = tuple(float(h) for h in steps)
+        self.coefficients = acceleration_coefficients(*self.steps)
         self._m = _Merged(index)
         self.vars = self._m.vars
 
     def residuals(self, x, with_jacobian=True):
         ks, Js = [], []
-        for st, idx, c in zip(self.states, self.index, (1.0, -2.0, 1.0)):
+        for st, idx, c in zip(self.states, self.index, self.coefficients):
             st.at(x[idx])
             st.want_jacobian = with_jacobian
             try:
@@ -299,27 +351,34 @@ class KeypointAcceleration:
 
 
 class PoseAcceleration:
-    """``smooth pose``: ``sqrt(w) (q_{t-1} - 2 q_t + q_{t+1})`` for every frame variable
-    (translation in m, rotations in rad); linear, residuals (n,), Jacobian (n, 3n)."""
+    """``smooth pose``: ``sqrt(w) a_t`` for every frame variable (translation: m/s^2, rotations:
+    rad/s^2; ``acceleration_coefficients`` of the time steps ``steps`` (s), default 1 s each:
+    the plain second difference); weight per (m/s^2)^2 / (rad/s^2)^2; linear, residuals (n,),
+    Jacobian (n, 3n)."""
 
     name = "smooth pose"
 
-    def __init__(self, frame_vars, weight):
+    def __init__(self, frame_vars, weight, steps=(1.0, 1.0)):
         self.frame_vars = frame_vars  # three (n,) index arrays of the frame variables
         self.weight = weight
+        self.steps = tuple(float(h) for h in steps)
+        self.coefficients = np.sqrt(weight) * acceleration_coefficients(*self.steps)
         self.vars = np.concatenate(frame_vars)
         n = len(frame_vars[0])
-        self._J = np.sqrt(weight) * np.hstack([np.eye(n), -2 * np.eye(n), np.eye(n)])
+        self._J = np.hstack([c * np.eye(n) for c in self.coefficients])
 
     def residuals(self, x, with_jacobian=True):
         a, b, c = (x[v] for v in self.frame_vars)
-        return np.sqrt(self.weight) * (a - 2 * b + c), self._J
+        ca, cb, cc = self.coefficients
+        return ca * a + cb * b + cc * c, self._J
 
 
 class ContactStatic:
-    """``contact static``: ``sqrt(w) (v_t - v_{t-1})`` (m, world frame) for the vertices whose
-    scene SDF is below ``threshold`` at both frames (the mask is decided at each evaluation and
-    not differentiated); residuals (3N,), Jacobian (3N, len(vars)).
+    """``contact static``: ``sqrt(w) (v_t - v_{t-1}) / step`` (the vertices' velocity, m/s,
+    world frame; ``step``: seconds between the two frames, default 1 s: the displacement) for
+    the vertices whose scene SDF is below ``threshold`` (m) at both frames (the mask is decided
+    at each evaluation and not differentiated); weight per (m/s)^2; residuals (3N,), Jacobian
+    (3N, len(vars)).
 
     Attributes:
         states, index: two frames' FitStates and global index arrays (t-1, t).
@@ -328,9 +387,12 @@ class ContactStatic:
 
     name = "contact static"
 
-    def __init__(self, states, index, points, sdf, weight, threshold=0.02):
+    def __init__(self, states, index, points, sdf, weight, threshold=0.02, step=1.0):
         self.states, self.index, self.points, self.sdf = states, index, points, sdf
         self.weight, self.threshold = weight, threshold
+        if not float(step) > 0:
+            raise ValueError(f"time step must be positive, got {step}")
+        self.step = float(step)
         self._m = _Merged(index)
         self.vars = self._m.vars
 
@@ -346,16 +408,18 @@ class ContactStatic:
             vs.append(v)
             Js.append(np.asarray(J))
         on = (self.sdf.query(vs[0]) < self.threshold) & (self.sdf.query(vs[1]) < self.threshold)
-        w = np.sqrt(self.weight) * on.astype(float)
+        w = (np.sqrt(self.weight) / self.step) * on.astype(float)
         r = (w[:, None] * (vs[1] - vs[0])).reshape(-1)
         J0 = (w[:, None, None] * -Js[0]).reshape(-1, len(self.index[0]))
         J1 = (w[:, None, None] * Js[1]).reshape(-1, len(self.index[1]))
         return r, self._m.merge([J0, J1])
 
 
-def interpolate_missing(params: list[BodyParams | None]) -> tuple[list[BodyParams], list[int]]:
-    """Fill None entries by linear interpolation of the nearest known neighbours (ends: the
-    nearest known frame).  Returns (filled list, indices that were None)."""
+def interpolate_missing(params: list[BodyParams | None], times=None) -> tuple[list[BodyParams], list[int]]:
+    """Fill None entries by linear interpolation in time (``times``: (T,) seconds, default
+    uniform) of the nearest known neighbours (ends: the nearest known frame).  Returns (filled
+    list, indices that were None)."""
+    t_ = _times(len(params), times=times)
     have = [i for i, p in enumerate(params) if p is not None]
     if not have:
         raise ValueError("no frame of the window has a usable detection")
@@ -366,7 +430,7 @@ def interpolate_missing(params: list[BodyParams | None]) -> tuple[list[BodyParam
         if lo is None or hi is None:
             out[i] = params[hi if lo is None else lo].copy()
             continue
-        a = (i - lo) / (hi - lo)
+        a = (t_[i] - t_[lo]) / (t_[hi] - t_[lo])
         p = params[lo].copy()
         p.pose = (1 - a) * params[lo].pose + a * params[hi].pose
         p.global_rotation = (1 - a) * params[lo].global_rotation + a * params[hi].global_rotation
@@ -382,24 +446,27 @@ def _keypoints_3d(model: BodyModel, params: list[BodyParams], frames: list[int])
     return np.stack([model.forward(params[t], vertex_ids=[0]).keypoints for t in frames])
 
 
-def consistent_init(model: BodyModel, params: list[BodyParams | None], jump: float = 0.15,
-                    min_run: int = 5) -> list[BodyParams | None]:
+def consistent_init(model: BodyModel, params: list[BodyParams | None], jump: float = 4.5,
+                    min_run: int = 5, times=None) -> list[BodyParams | None]:
     """Drop per-frame starts that are inconsistent in time (orientation flips, depth jumps).
 
     The sequence is cut wherever the mean 3D BODY_25 keypoint displacement between successive
-    known frames exceeds ``jump`` (m/frame; people move a few cm per frame at 30 fps, a
-    left-right flip moves keypoints by tens of cm); frames in runs shorter than ``min_run``
-    become None (bridged by interpolation, then fitted from there).  When no run is that
-    long, the longest run is kept.
+    known frames, over their time apart (``times``: (T,) seconds, default 30 fps), exceeds
+    ``jump`` (m/s; people's keypoints move about 1 m/s, a few cm per frame at 30 fps, while a
+    left-right flip moves them by tens of cm from one frame to the next: 4.5 m/s is 15 cm per
+    frame at 30 fps, 45 cm at 10 fps); frames in runs shorter than ``min_run`` frames become
+    None (bridged by interpolation, then fitted from there).  When no run is that long, the
+    longest run is kept.
     """
+    t_ = _times(len(params), times=times)
     have = [i for i, p in enumerate(params) if p is not None]
     if len(have) < 2:
         return list(params)
     K = _keypoints_3d(model, params, have)
-    step = np.linalg.norm(K[1:] - K[:-1], axis=-1).mean(axis=1)
+    speed = np.linalg.norm(K[1:] - K[:-1], axis=-1).mean(axis=1) / np.diff(t_[have])
     runs, cur = [], [have[0]]
     for k in range(1, len(have)):
-        if step[k - 1] > jump:
+        if speed[k - 1] > jump:
             runs.append(cur)
             cur = []
         cur.append(have[k])
@@ -409,15 +476,17 @@ def consistent_init(model: BodyModel, params: list[BodyParams | None], jump: flo
     return [p if i in kept else None for i, p in enumerate(params)]
 
 
-def smooth_params(params: list[BodyParams], sigma: float, fixed: set[int] = frozenset()) -> list[BodyParams]:
-    """Gaussian-filter translation, global rotation and pose over time (``sigma`` in frames),
-    leaving the ``fixed`` frames as they are; the ends use the available neighbours only.
-    Meant for per-frame starts after ``consistent_init`` (no flips left, so axis-angle values
-    of neighbouring frames are close and can be averaged per component)."""
+def smooth_params(params: list[BodyParams], sigma: float, fixed: set[int] = frozenset(),
+                  times=None) -> list[BodyParams]:
+    """Gaussian-filter translation, global rotation and pose over time (``sigma`` in seconds;
+    ``times``: (T,) frame times in seconds, default 30 fps), over the frames within 2.5
+    ``sigma``, leaving the ``fixed`` frames as they are; the ends use the available neighbours
+    only.  Meant for per-frame starts after ``consistent_init`` (no flips left, so axis-angle
+    values of neighbouring frames are close and can be averaged per component)."""
     if sigma <= 0 or len(params) < 3:
         return list(params)
-    r = int(np.ceil(2.5 * sigma))
-    w = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    t_ = _times(len(params), times=times)
+    reach = 2.5 * sigma * (1 + 1e-9)  # the frames at exactly 2.5 sigma count (rounding)
     stack = {k: np.stack([np.asarray(getattr(p, k), float) for p in params]) for k in
              ("translation", "global_rotation", "pose")}
     out = []
@@ -425,11 +494,11 @@ def smooth_params(params: list[BodyParams], sigma: float, fixed: set[int] = froz
         if t in fixed:
             out.append(p)
             continue
-        lo, hi = max(t - r, 0), min(t + r + 1, len(params))
-        wt = w[lo - t + r:hi - t + r]
+        near = np.flatnonzero(np.abs(t_ - t_[t]) <= reach)
+        wt = np.exp(-0.5 * ((t_[near] - t_[t]) / sigma) ** 2)
         q = p.copy()
         for k, v in stack.items():
-            setattr(q, k, np.tensordot(wt, v[lo:hi], axes=1) / wt.sum())
+            setattr(q, k, np.tensordot(wt, v[near], axes=1) / wt.sum())
         out.append(q)
     return out
 
@@ -490,7 +559,8 @@ class WindowProblem:
 
 def window_problem(model: BodyModel, frames: list[FrameData | None], init: list[BodyParams], cfg: SequenceConfig,
                    pinned: dict[int, BodyParams] | None = None, shape: np.ndarray | None = None,
-                   extra: dict[int, np.ndarray] | None = None, x0: np.ndarray | None = None) -> WindowProblem:
+                   extra: dict[int, np.ndarray] | None = None, x0: np.ndarray | None = None,
+                   times=None) -> WindowProblem:
     """Build one window's blocks (see the module docstring).
 
     Args:
@@ -500,11 +570,13 @@ def window_problem(model: BodyModel, frames: list[FrameData | None], init: list[
         shape: (S,) fixed shape for the window (None: free, with the shape prior).
         extra: frame index -> vertex ids found penetrating in an earlier round (rows added).
         x0: start vector (default: packed ``init``).
+        times: (T,) frame times in seconds, strictly increasing (default: ``cfg.fps`` apart).
     """
     fc = cfg.frame
     if cfg.contact_max_distance is not None:  # the window's E_C band (tracking keeps the frame's)
         fc = fc.with_(contact_max_distance=cfg.contact_max_distance)
     T_ = len(frames)
+    h = np.diff(_times(T_, cfg.fps, times))  # (T-1,) seconds between frames t and t+1
     win = _Window(model, T_, model.n_shape)
     stage = fc.stages[-1]
     states = [FitState(model, win.layout, init[t]) for t in range(T_)]
@@ -555,12 +627,13 @@ def window_problem(model: BodyModel, frames: list[FrameData | None], init: list[
     for t in range(1, T_ - 1):
         tri = [states[t - 1], states[t], states[t + 1]]
         idx = [win.index[t - 1], win.index[t], win.index[t + 1]]
+        steps = (h[t - 1], h[t])
         if cfg.keypoint_accel > 0:
-            cost_blocks.append(KeypointAcceleration(tri, idx, cfg.keypoint_accel))
+            cost_blocks.append(KeypointAcceleration(tri, idx, cfg.keypoint_accel, steps))
             cost_frames.append(t - 1)
         if cfg.pose_accel > 0:
             cost_blocks.append(PoseAcceleration([win.frame_vars[t - 1], win.frame_vars[t], win.frame_vars[t + 1]],
-                                                cfg.pose_accel))
+                                                cfg.pose_accel, steps))
             cost_frames.append(t - 1)
     if scene is not None and cfg.contact_static > 0:
         parts = [p for p in cfg.contact_parts if p in model.contact_sets]
@@ -568,7 +641,7 @@ def window_problem(model: BodyModel, frames: list[FrameData | None], init: list[
         pts = model.vertex_points(ids)
         for t in range(1, T_):
             cost_blocks.append(ContactStatic([states[t - 1], states[t]], [win.index[t - 1], win.index[t]], pts,
-                                             scene.sdf, cfg.contact_static, cfg.contact_threshold))
+                                             scene.sdf, cfg.contact_static, cfg.contact_threshold, h[t - 1]))
             cost_frames.append(t - 1)
     return WindowProblem(win=win, states=states, bases=list(init), cost_blocks=cost_blocks, con_blocks=con_blocks,
                          lb=lb, ub=ub, x0=x0, cost_frames=cost_frames, con_frames=con_frames)
@@ -582,10 +655,11 @@ def _penetrating(model: BodyModel, params: BodyParams, sdf, tolerance: float) ->
 
 
 def fit_window(model: BodyModel, frames: list[FrameData | None], init: list[BodyParams], cfg: SequenceConfig,
-               pinned: dict[int, BodyParams] | None = None, shape: np.ndarray | None = None):
+               pinned: dict[int, BodyParams] | None = None, shape: np.ndarray | None = None, times=None):
     """Solve one window's sequence program from ``init`` (T BodyParams, no None).
 
-    ``pinned`` frames keep their pose and translation; ``shape`` (S,) fixes the shape.
+    ``pinned`` frames keep their pose and translation; ``shape`` (S,) fixes the shape;
+    ``times``: (T,) frame times in seconds (default: ``cfg.fps`` apart).
     Returns ((T,) fitted BodyParams, SolveReport of the last round with ``time`` over all
     rounds and ``rounds``).
     """
@@ -601,7 +675,7 @@ def fit_window(model: BodyModel, frames: list[FrameData | None], init: list[Body
     for round_ in range(max(cfg.rounds, 1)):  # active-set rounds over the whole window
         # Each round's states start from the last round's solution, so every frame's L2 pose
         # prior is centred on the mode nearest its current pose (``frame.nearest_pose_mode``).
-        problem = window_problem(model, frames, bases, cfg, pinned, shape, extra, x)
+        problem = window_problem(model, frames, bases, cfg, pinned, shape, extra, x, times)
         groups = list(problem.win.index)
         report = solve_blocks(problem.cost_blocks, problem.con_blocks, problem.lb, problem.ub, problem.x0,
                               damping_groups=groups, max_iterations=cfg.iterations, ftol=cfg.ftol,
@@ -628,21 +702,22 @@ def fit_window(model: BodyModel, frames: list[FrameData | None], init: list[Body
 
 
 def window_cost(model: BodyModel, frames: list[FrameData | None], params: list[BodyParams], cfg: SequenceConfig,
-                pinned: dict[int, BodyParams] | None = None, shape: np.ndarray | None = None) -> float:
-    """Total cost of a window's solution (T BodyParams), every frame's pose prior centred on the
-    mode nearest its own pose (a max-mixture prior, as per frame), so solutions reached from
-    different seeds are compared on the same cost."""
-    problem = window_problem(model, frames, params, cfg, pinned, shape)
+                pinned: dict[int, BodyParams] | None = None, shape: np.ndarray | None = None, times=None) -> float:
+    """Total cost of a window's solution (T BodyParams; ``times``: (T,) seconds), every frame's
+    pose prior centred on the mode nearest its own pose (a max-mixture prior, as per frame), so
+    solutions reached from different seeds are compared on the same cost."""
+    problem = window_problem(model, frames, params, cfg, pinned, shape, times=times)
     return float(sum(float(r @ r) for r, _ in (b.residuals(problem.x0, with_jacobian=False)
                                                 for b in problem.cost_blocks)))
 
 
 def mode_seed(model: BodyModel, frames: list[FrameData | None], seed: list[BodyParams], cfg: SequenceConfig,
-              mode: str, fixed=frozenset()) -> list[BodyParams]:
+              mode: str, fixed=frozenset(), times=None) -> list[BodyParams]:
     """A window seed with every frame not in ``fixed`` put in the start pose ``mode`` (its
     translation and global rotation kept), slid along its camera ray to the depth the scene
     supports (``frame.scene_depth_search``, as the per-frame fit does before its scene stage),
-    then Gaussian-smoothed in time (``cfg.init_sigma``).  Without a scene only the pose changes."""
+    then Gaussian-smoothed in time (``cfg.init_sigma`` s; ``times``: (T,) seconds).  Without a
+    scene only the pose changes."""
     fc = cfg.frame
     pose = start_pose(model, mode)
     known = [f for f in frames if f is not None]
@@ -660,7 +735,7 @@ def mode_seed(model: BodyModel, frames: list[FrameData | None], seed: list[BodyP
             data = data if data.scene is not None else replace(data, scene=scene)
             q = scene_depth_search(model, q, data, fc, ctx)[0]
         out.append(q)
-    return smooth_params(out, cfg.init_sigma, fixed=set(fixed))
+    return smooth_params(out, cfg.init_sigma, fixed=set(fixed), times=_times(len(out), cfg.fps, times))
 
 
 def _seed_gap(ka: np.ndarray, kb: np.ndarray) -> float:
@@ -670,9 +745,11 @@ def _seed_gap(ka: np.ndarray, kb: np.ndarray) -> float:
 
 def fit_window_candidates(model: BodyModel, frames: list[FrameData | None], seed: list[BodyParams],
                           cfg: SequenceConfig, pinned: dict[int, BodyParams] | None = None,
-                          shape: np.ndarray | None = None, tracked: dict[str, list[BodyParams]] | None = None):
+                          shape: np.ndarray | None = None, tracked: dict[str, list[BodyParams]] | None = None,
+                          times=None):
     """Solve a window from ``seed``, from each ``tracked`` seed (label -> (T,) BodyParams, see
-    ``tracked_seeds``) and from one ``mode_seed`` per ``cfg.mode_candidates``; keep the feasible
+    ``tracked_seeds``) and from one ``mode_seed`` per ``cfg.mode_candidates`` (``times``: (T,)
+    frame times in seconds, default ``cfg.fps`` apart); keep the feasible
     solution of lowest ``window_cost`` (the least violating when none is).  A seed within
     ``cfg.candidate_gap`` of one listed before it is not solved; with
     ``cfg.candidate_iterations`` the seeds are compared after a short solve and only the
@@ -687,7 +764,7 @@ def fit_window_candidates(model: BodyModel, frames: list[FrameData | None], seed
     fixed = set(pinned or {})
     free = [t for t in range(len(frames)) if t not in fixed]
     seeds = [("seed", seed)] + list((tracked or {}).items())
-    seeds += [(m, mode_seed(model, frames, seed, cfg, m, fixed)) for m in cfg.mode_candidates]
+    seeds += [(m, mode_seed(model, frames, seed, cfg, m, fixed, times)) for m in cfg.mode_candidates]
     kept, skipped, kept_kp = [], [], []  # a seed's keypoints are computed once, compared with each kept one
     for label, s in seeds:
         kp = _keypoints_3d(model, s, free)
@@ -699,19 +776,19 @@ def fit_window_candidates(model: BodyModel, frames: list[FrameData | None], seed
     best, costs = None, {}
     tol = 10 * cfg.frame.solver.feasibility
     if len(kept) == 1:  # nothing to compare, so no window cost to evaluate
-        params, report = fit_window(model, frames, seed, cfg, pinned, shape)
+        params, report = fit_window(model, frames, seed, cfg, pinned, shape, times)
         report.candidate, report.candidates, report.skipped = "seed", {}, skipped
         return params, report
     screen = cfg.with_(iterations=cfg.candidate_iterations, rounds=1) if cfg.candidate_iterations > 0 else cfg
     for label, s in kept:
-        params, report = fit_window(model, frames, s, screen, pinned, shape)
-        costs[label] = window_cost(model, frames, params, cfg, pinned, shape)
+        params, report = fit_window(model, frames, s, screen, pinned, shape, times)
+        costs[label] = window_cost(model, frames, params, cfg, pinned, shape, times)
         key = (max(report.max_violation - tol, 0.0), costs[label])
         if best is None or key < best[0]:
             best = (key, label, params, report)
     _, label, params, report = best
     if screen is not cfg:  # the screened winner goes on from where its short solve stopped
-        params, report = fit_window(model, frames, params, cfg, pinned, shape)
+        params, report = fit_window(model, frames, params, cfg, pinned, shape, times)
     report.time = time.perf_counter() - t0
     report.candidate, report.candidates, report.skipped = label, costs, skipped
     return params, report
@@ -728,56 +805,61 @@ def track_backward(model: BodyModel, frames: list[FrameData | None], cfg: Sequen
 
 def tracked_seeds(model: BodyModel, frames: list[FrameData | None], cfg: SequenceConfig,
                   init: list[BodyParams | None] | None, pinned: dict[int, BodyParams],
-                  backward: list[BodyParams | None] | None = None) -> dict[str, list[BodyParams]]:
+                  backward: list[BodyParams | None] | None = None, times=None) -> dict[str, list[BodyParams]]:
     """The tracked candidate seeds of one window (``cfg.track_candidates``; only when the
     window starts from per-frame fits ``init``, since its seed is tracking otherwise).
 
     "forward": tracked from the last ``pinned`` frame (else from the first frame's ``init``)
     through the rest of the window; "backward": the window's slice of ``track_backward`` over
     the whole sequence (``backward``, (T,) for this window).  Pinned frames keep their values;
-    None entries are interpolated; the rest is Gaussian-smoothed in time (``cfg.init_sigma``)
-    as the per-frame seed is: tracked frames jitter too (measured on the synthetic sit-down's
+    None entries are interpolated; the rest is Gaussian-smoothed in time (``cfg.init_sigma`` s;
+    ``times``: (T,) frame times in seconds, default ``cfg.fps`` apart) as the per-frame seed is: tracked frames jitter too (measured on the synthetic sit-down's
     first window, smoothing lowers the backward seed's window cost from 1.46M, almost all
     ``smooth keypoints``, to 19k, below the per-frame seed's 56k).
     """
     out: dict[str, list[BodyParams]] = {}
     if init is None:
         return out
+    t_ = _times(len(frames), cfg.fps, times)
     n_pin = max(pinned) + 1 if pinned else 0
     if "forward" in cfg.track_candidates:
         start = pinned[n_pin - 1] if pinned else next((p for p in init if p is not None), None)
         if start is not None:
             fwd = track(model, frames[n_pin:], cfg.frame, start=start, iterations=cfg.track_iterations)
             if any(p is not None for p in fwd):
-                out["forward"] = interpolate_missing([pinned.get(t) for t in range(n_pin)] + fwd)[0]
+                out["forward"] = interpolate_missing([pinned.get(t) for t in range(n_pin)] + fwd, t_)[0]
     if "backward" in cfg.track_candidates and backward is not None and any(p is not None for p in backward):
         seq = [pinned.get(t, p) for t, p in enumerate(backward)]
-        out["backward"] = interpolate_missing(seq)[0]
-    return {k: smooth_params(v, cfg.init_sigma, fixed=set(pinned)) for k, v in out.items()}
+        out["backward"] = interpolate_missing(seq, t_)[0]
+    return {k: smooth_params(v, cfg.init_sigma, fixed=set(pinned), times=t_) for k, v in out.items()}
 
 
 def seed_window(model: BodyModel, frames: list[FrameData | None], cfg: SequenceConfig,
-                init: list[BodyParams | None] | None, previous: dict[int, BodyParams]) -> list[BodyParams]:
+                init: list[BodyParams | None] | None, previous: dict[int, BodyParams],
+                times=None) -> list[BodyParams]:
     """Starting params of one window: the previous window's result where it has one
-    (``previous``: window frame index -> params), else ``init`` (per-frame fits), else
-    tracking from the last frame the previous window gave; None entries interpolated."""
+    (``previous``: window frame index -> params), else ``init`` (per-frame fits, checked by
+    ``consistent_init`` and smoothed by ``smooth_params``), else tracking from the last frame
+    the previous window gave; None entries interpolated in time (``times``: (T,) seconds,
+    default ``cfg.fps`` apart)."""
     T_ = len(frames)
+    t_ = _times(T_, cfg.fps, times)
     seed: list[BodyParams | None] = [previous.get(k) for k in range(T_)]
     if init is not None:
-        init = consistent_init(model, init, cfg.init_jump, cfg.init_min_run) if cfg.init_jump > 0 else init
+        init = consistent_init(model, init, cfg.init_jump, cfg.init_min_run, t_) if cfg.init_jump > 0 else init
         seed = [seed[k] if seed[k] is not None else init[k] for k in range(T_)]
     else:
         first = max(previous) + 1 if previous else 0
         start = previous[first - 1] if previous else None
         seed[first:] = track(model, frames[first:], cfg.frame, start=start, iterations=cfg.track_iterations)
-    filled, _ = interpolate_missing(seed)
+    filled, _ = interpolate_missing(seed, t_)
     if init is not None:  # per-frame fits jitter: start the window from a smoothed trajectory
-        filled = smooth_params(filled, cfg.init_sigma, fixed=set(previous))
+        filled = smooth_params(filled, cfg.init_sigma, fixed=set(previous), times=t_)
     return filled
 
 
 def fit_sequence(model: BodyModel, frames: list[FrameData | None], cfg: SequenceConfig | None = None,
-                 init: list[BodyParams | None] | None = None, progress=None) -> SequenceFit:
+                 init: list[BodyParams | None] | None = None, progress=None, times=None) -> SequenceFit:
     """Fit a whole sequence in overlapping windows (see the module docstring), in memory.
 
     Args:
@@ -785,10 +867,13 @@ def fit_sequence(model: BodyModel, frames: list[FrameData | None], cfg: Sequence
         init: per-frame starting params (e.g. per-frame fits; None entries bridged); default:
             tracking.
         progress: optional callable(done_frames, total_frames).
+        times: (n,) frame times in seconds, strictly increasing (``io.dataset.frame_times``
+            of the frame names; default ``cfg.fps`` apart).
     """
     cfg = cfg or SequenceConfig()
     t0 = time.perf_counter()
     n = len(frames)
+    times = _times(n, cfg.fps, times)
     result: list[BodyParams | None] = [None] * n
     reports, window_of = [], [0] * n
     shape = None
@@ -799,10 +884,10 @@ def fit_sequence(model: BodyModel, frames: list[FrameData | None], cfg: Sequence
         previous = {i - s: result[i] for i in range(s, e) if result[i] is not None}
         n_pin = keep_s - s if cfg.pinned is None else min(cfg.pinned, keep_s - s)
         pinned = {i: previous[i] for i in range(n_pin) if i in previous}
-        seed = seed_window(model, frames[s:e], cfg, None if init is None else init[s:e], previous)
+        seed = seed_window(model, frames[s:e], cfg, None if init is None else init[s:e], previous, times[s:e])
         tracked = tracked_seeds(model, frames[s:e], cfg, None if init is None else init[s:e], pinned,
-                                None if backward is None else backward[s:e])
-        params, report = fit_window_candidates(model, frames[s:e], seed, cfg, pinned, shape, tracked)
+                                None if backward is None else backward[s:e], times[s:e])
+        params, report = fit_window_candidates(model, frames[s:e], seed, cfg, pinned, shape, tracked, times[s:e])
         reports.append(((s, e), report))
         shape = params[0].shape.copy()  # one shape for the sequence: the first window's
         for i in range(keep_s, keep_e):

@@ -27,6 +27,7 @@ so then the intrinsics are not checked against it.
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -43,11 +44,66 @@ from prox_drake.io.keypoints import Keypoints2D, read_openpose_people, select_pe
 
 KEYPOINT_SUFFIX = "_keypoints.json"
 DEFAULT_IMAGE_SIZE = (1920, 1080)
+FRAME_RATE_TOLERANCE = 0.05  # timestamps' frame period within 5 % of 1/fps: exactly 1/fps
+_FRAME_NUMBER = re.compile(r"frame_(\d+)")
+_TIMESTAMP = re.compile(r"__(\d+)\.(\d+)\.(\d+)\.(\d+)$")
 
 
 def scene_of(recording: str) -> str:
     """``'N3OpenArea_00157_01'`` -> ``'N3OpenArea'``."""
     return recording.split("_")[0]
+
+
+def frame_numbers(frames: list[str]) -> list[int]:
+    """Frame numbers from ``..._frame_<N>...`` names; positions if any name has none."""
+    found = [_FRAME_NUMBER.search(f) for f in frames]
+    if all(found):
+        return [int(m.group(1)) for m in found]
+    return list(range(len(frames)))
+
+
+def frame_timestamps(frames: list[str]) -> np.ndarray | None:
+    """Seconds from PROX's ``..__HH.MM.SS.mmm`` name suffix; None unless every name has one."""
+    found = [_TIMESTAMP.search(f) for f in frames]
+    if not frames or not all(found):
+        return None
+    return np.array([int(m[1]) * 3600 + int(m[2]) * 60 + int(m[3]) + int(m[4]) / 1000.0 for m in found])
+
+
+def frame_times(frames: list[str], fps: float = 30.0) -> np.ndarray:
+    """Each frame's time in seconds, (len(frames),), from its name; strictly increasing.
+
+    * Names with PROX timestamps (``s001_frame_00001__00.00.00.029``: ``__HH.MM.SS.mmm``): the
+      stamps give the frame period ``P`` (least squares over the frames, per frame-number step)
+      and each frame's place on that grid, so a gap in the stamps is a dropped frame even where
+      the numbers run on, and the millisecond rounding (a 30 fps video's stamps are 33 or 34 ms
+      apart) is removed: time = (first frame number + grid index) * P.  ``P`` is exactly
+      ``1 / fps`` when within ``FRAME_RATE_TOLERANCE`` (5 %) of it, so a 30 fps recording's
+      frames are exactly 1/30 s apart.  Stamps off that grid by more than a quarter period
+      (irregular timing), or not increasing, are used as they are / not at all (then: numbers).
+    * Otherwise frame number / ``fps`` (a gap in the numbers is a dropped frame); names
+      without numbers: position / ``fps``.
+    """
+    if fps <= 0:
+        raise ValueError(f"fps must be positive, got {fps}")
+    numbers = np.asarray(frame_numbers(frames), float)
+    nominal = 1.0 / fps
+    if len(numbers) > 1 and np.any(np.diff(numbers) <= 0):  # unsorted or repeated numbers: positions
+        numbers = np.arange(len(frames), dtype=float)
+    stamps = frame_timestamps(frames)
+    if stamps is None or len(stamps) < 2 or np.any(np.diff(stamps) <= 0):
+        return numbers * nominal
+    rel = stamps - stamps[0]
+    period = float(np.median(np.diff(rel) / np.diff(numbers)))
+    for _ in range(3):  # grid index per frame, then the period that fits those indices best
+        k = np.round(rel / period)
+        period = float(k @ rel / (k @ k))
+    k = np.round(rel / period)
+    if np.any(np.diff(k) <= 0) or np.max(np.abs(rel / period - k)) > 0.25:
+        return stamps  # irregular timing: the stamps as they are
+    if abs(period - nominal) <= FRAME_RATE_TOLERANCE * nominal:
+        period = nominal
+    return (numbers[0] + k) * period
 
 
 class ProxDataset:
