@@ -438,3 +438,108 @@ def test_fit_program_sequence_flag(model, walk, tmp_path):
     bad = subprocess.run(cmd[:-3] + ["--track-candidates", "sideways", "--out", str(tmp_path / "bad"), "--quiet"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "track_candidates" in bad.stderr and "Traceback" not in bad.stderr
+
+
+# ----------------------------------------------------------------------------- time in seconds
+def _former(cfg):
+    """The former per-frame units: the weights per frame^-4 / frame^-2, the flip jump in m per
+    frame, the smoothing in frames -- i.e. the same code with 1 s between frames."""
+    return cfg.with_(keypoint_accel=3e5, pose_accel=30.0, contact_static=3e3, init_jump=0.15, init_sigma=2.0)
+
+
+def test_thirty_fps_window_equals_the_former_per_frame_units(model, walk):
+    # At 1/30 s steps the default weights give the former costs, seeds and solutions (the former
+    # code is this code with 1 s steps and the former weights: every temporal factor is then 1).
+    cfg = S.SequenceConfig(frame=walk["cfg"], window=5, iterations=3, rounds=1, track_candidates=())
+    data, init = walk["data"][:5], walk["init"][:5]
+    t30, t1 = np.arange(5) / 30.0, np.arange(5.0)
+    new, old = S.window_cost(model, data, init, cfg, times=t30), S.window_cost(model, data, init, _former(cfg),
+                                                                               times=t1)
+    assert new == pytest.approx(old, rel=1e-9)
+    assert S.window_cost(model, data, init, cfg) == pytest.approx(old, rel=1e-9)  # default: cfg.fps = 30
+    seed_new = S.seed_window(model, data, cfg, init, {}, t30)
+    seed_old = S.seed_window(model, data, _former(cfg), init, {}, t1)
+    assert all(np.allclose(a.pose, b.pose, atol=1e-12) and np.allclose(a.translation, b.translation, atol=1e-12)
+               for a, b in zip(seed_new, seed_old))
+    fit_new, rep_new = S.fit_window(model, data, seed_new, cfg, times=t30)
+    fit_old, rep_old = S.fit_window(model, data, seed_old, _former(cfg), times=t1)
+    assert sum(rep_new.cost_terms.values()) == pytest.approx(sum(rep_old.cost_terms.values()), rel=1e-6)
+    for a, b in zip(fit_new, fit_old):
+        np.testing.assert_allclose(a.pose, b.pose, atol=1e-6)
+        np.testing.assert_allclose(a.translation, b.translation, atol=1e-7)
+
+
+def _gt_params(model, walk):
+    out = []
+    for f in walk["frames"]:
+        g = np.load(walk["ds"].root / "ground_truth" / walk["rec"] / f"{f}.npz")
+        p = model.rest_params()
+        p.shape, p.pose = g["param_shape"].copy(), g["param_pose"].copy()
+        p.global_rotation, p.translation = g["param_global_rotation"].copy(), g["param_translation"].copy()
+        out.append(p)
+    return out
+
+
+def test_a_dropped_frame_is_a_longer_time_step(model, walk):
+    # Frames 0, 1, 2, 4, 5, 6 (frame 3 dropped): at the real times the truth's accelerations are
+    # those of the 30 fps walk; pretending the frames adjacent charges the true motion.
+    keep = [0, 1, 2, 4, 5, 6]
+    data, gt = [walk["data"][i] for i in keep], [_gt_params(model, walk)[i] for i in keep]
+    cfg = S.SequenceConfig(frame=walk["cfg"])
+    real = np.array(keep) / 30.0
+    prob = S.window_problem(model, data, gt, cfg, times=real)
+    steps = [b.steps for b in prob.cost_blocks if isinstance(b, S.KeypointAcceleration)]
+    np.testing.assert_allclose(np.array(steps) * 30, [[1, 1], [1, 2], [2, 1], [1, 1]], atol=1e-9)
+
+    def accel_cost(times):
+        p = S.window_problem(model, data, gt, cfg, times=times)
+        return sum(float(r @ r) for r, _ in (b.residuals(p.x0, with_jacobian=False) for b in p.cost_blocks
+                                             if isinstance(b, S.KeypointAcceleration)))
+
+    full = S.window_problem(model, walk["data"][:7], _gt_params(model, walk)[:7], cfg)
+    truth = sum(float(r @ r) for r, _ in (b.residuals(full.x0, with_jacobian=False) for b in full.cost_blocks
+                                          if isinstance(b, S.KeypointAcceleration)))
+    assert accel_cost(real) < 2 * truth * len(steps) / 5  # about the truth's own, per frame
+    assert accel_cost(np.arange(6) / 30.0) > 3 * accel_cost(real)
+    with pytest.raises(ValueError, match="increasing"):
+        S.window_problem(model, data, gt, cfg, times=real[::-1])
+
+
+def test_driver_passes_the_frame_names_times(model, walk, tmp_path, monkeypatch):
+    from prox_drake.fit import run_sequence as RS
+
+    ds, rec, frames = walk["ds"], walk["rec"], walk["frames"]
+    init_dir = tmp_path / "init"
+    _write_init(model, init_dir, rec, frames, walk["init"])
+    seen = []
+    original = RS.fit_window_candidates
+
+    def spy(*args, **kwargs):
+        seen.append(np.asarray(args[7] if len(args) > 7 else kwargs["times"]))
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(RS, "fit_window_candidates", spy)
+    cfg = S.SequenceConfig(frame=walk["cfg"], window=4, iterations=1, rounds=1, track_candidates=(), fps=10.0)
+    s = RS.fit_recording_sequence(ds, rec, model, cfg, tmp_path / "out", frames="0:8:2", progress=False,
+                                  init_results=init_dir)
+    assert sorted(s.fitted) == frames[0:8:2] and len(seen) == 1
+    # The names' stamps say every 2nd frame of a 30 fps video, whatever fps says (fps = 10 is only
+    # the nominal rate here: the 4 stamps' period is not snapped to it, so it keeps their ms rounding).
+    np.testing.assert_allclose(np.diff(seen[0]), 2 / 30.0, rtol=5e-3)
+    assert json.loads((tmp_path / "out" / rec / "config.json").read_text())["sequence"]["fps"] == 10.0
+
+
+def test_fit_program_fps_option(model, walk, tmp_path):
+    ds, rec, frames = walk["ds"], walk["rec"], walk["frames"]
+    init_dir = tmp_path / "init"
+    _write_init(model, init_dir, rec, frames[:3], walk["init"][:3])
+    out = tmp_path / "out"
+    cmd = [sys.executable, str(REPO / "programs" / "fit.py"), "--dataset", str(ds.root), "--recording", rec,
+           "--sequence", "--frames", "0:3", "--window", "3", "--iterations", "1", "--fps", "12.5",
+           "--init-results", str(init_dir), "--track-candidates", "none", "--out", str(out), "--quiet"]
+    run = subprocess.run(cmd, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert json.loads((out / rec / "config.json").read_text())["sequence"]["fps"] == 12.5
+    bad = subprocess.run(cmd[:-3] + ["--fps", "0", "--out", str(tmp_path / "bad"), "--quiet"], capture_output=True,
+                         text=True)
+    assert bad.returncode == 2 and "fps" in bad.stderr and "Traceback" not in bad.stderr

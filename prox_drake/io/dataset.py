@@ -94,12 +94,11 @@ def frame_times(frames: list[str], fps: float = 30.0) -> np.ndarray:
     if stamps is None or len(stamps) < 2 or np.any(np.diff(stamps) <= 0):
         return numbers * nominal
     rel = stamps - stamps[0]
-    period = float(np.median(np.diff(rel) / np.diff(numbers)))
-    for _ in range(3):  # grid index per frame, then the period that fits those indices best
-        k = np.round(rel / period)
+    period = float(np.median(np.diff(rel) / np.diff(numbers)))  # per frame-number step, to ~3 %
+    for _ in range(3):  # grid steps between successive frames, then the period fitting them best
+        k = np.concatenate([[0.0], np.cumsum(np.maximum(np.round(np.diff(rel) / period), 1.0))])
         period = float(k @ rel / (k @ k))
-    k = np.round(rel / period)
-    if np.any(np.diff(k) <= 0) or np.max(np.abs(rel / period - k)) > 0.25:
+    if np.max(np.abs(rel / period - k)) > 0.25:
         return stamps  # irregular timing: the stamps as they are
     if abs(period - nominal) <= FRAME_RATE_TOLERANCE * nominal:
         period = nominal
