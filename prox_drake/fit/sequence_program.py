@@ -3,8 +3,9 @@
 The reference-solver counterpart of ``sequence.fit_window``: the same blocks
 (``sequence.window_problem``) become one named binding each, over exactly the variables the
 block uses (a frame's 81 pose/translation values plus the shared shape for a frame term; two
-or three frames for a temporal term), so SNOPT and IPOPT see the block sparsity of the
-window's Jacobian.  Bindings are named ``"<term> [frame t]"`` (temporal terms: the first frame
+or three frames for a temporal term, with the window's time steps in seconds built in:
+``window_problem(..., times=)``), so SNOPT and IPOPT see the block sparsity of the window's
+Jacobian.  Bindings are named ``"<term> [frame t]"`` (temporal terms: the first frame
 they touch), the bounds ``"joint limits [frame t]"`` and ``"shape bounds"``.
 
 Not tuned for speed: the Gauss-Newton path is the production solver (measured in
