@@ -812,8 +812,9 @@ def tracked_seeds(model: BodyModel, frames: list[FrameData | None], cfg: Sequenc
     "forward": tracked from the last ``pinned`` frame (else from the first frame's ``init``)
     through the rest of the window; "backward": the window's slice of ``track_backward`` over
     the whole sequence (``backward``, (T,) for this window).  Pinned frames keep their values;
-    None entries are interpolated; the rest is Gaussian-smoothed in time (``cfg.init_sigma`` s;
-    ``times``: (T,) frame times in seconds, default ``cfg.fps`` apart) as the per-frame seed is: tracked frames jitter too (measured on the synthetic sit-down's
+    None entries are interpolated (in time); the rest is Gaussian-smoothed in time
+    (``cfg.init_sigma`` s; ``times``: (T,) frame times in seconds, default ``cfg.fps`` apart) as
+    the per-frame seed is: tracked frames jitter too (measured on the synthetic sit-down's
     first window, smoothing lowers the backward seed's window cost from 1.46M, almost all
     ``smooth keypoints``, to 19k, below the per-frame seed's 56k).
     """
