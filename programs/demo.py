@@ -25,19 +25,23 @@ import sys
 import time
 from pathlib import Path
 
+from prox_drake.cli import EXIT_CODES_EPILOG, run_main
 from prox_drake.paths import atomic_write_json
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     epilog="\n".join(__doc__.splitlines()[1:]))
+                                     epilog="\n".join(__doc__.splitlines()[1:]) + "\n" + EXIT_CODES_EPILOG)
     parser.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default: demo_out)")
     parser.add_argument("--frames", type=int, default=4, help="frames in the synthetic recording (default 4)")
     parser.add_argument("--seed", type=int, default=5)
     parser.add_argument("--solver", default="gn", help="fit solver (default gn)")
     args = parser.parse_args(argv)
+    return run_main(lambda: _run(args))
 
+
+def _run(args) -> int:
     from prox_drake.body import load_body_model
     from prox_drake.eval.evaluation import evaluate, markdown_table
     from prox_drake.fit.config import FitConfig, SolverConfig
@@ -73,6 +77,8 @@ def main(argv: list[str] | None = None) -> int:
     results = out / "results"
     summary = fit_recording(dataset, rec, model, config, results, overwrite=True, progress=False)
     step(f"fit (prox, {args.solver}): {summary.line()}", t0)
+    for frame, why in summary.failed:
+        print(f"  failed {frame}: {why}")
 
     t0 = time.perf_counter()
     report = evaluate(ds_dir, {f"prox-{args.solver}": results})
@@ -97,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\ndone in {time.perf_counter() - t_all:.0f} s.  Open {out / 'review.html'} in a browser "
           f"(blue: fit, teal: ground truth, red: inside the scene, green: in contact); "
           f"live view: python programs/view.py {results / rec} --gt")
-    return 0
+    return 1 if summary.failed else 0
 
 
 if __name__ == "__main__":

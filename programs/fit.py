@@ -13,7 +13,15 @@ Examples:
 
 Results go to OUT/<recording>/results/<frame>/000.npz (+ meshes/<frame>/000.ply) with the run
 configuration in OUT/<recording>/config.json; frames already written are skipped unless
---overwrite.  A bad frame is reported and skipped.
+--overwrite.  A frame that fails (bad input, an error in the fit, an implausible result) is
+reported with its reason, gets OUT/<recording>/results/<frame>/000.failed.json instead of a
+result, and the run goes on; reruns skip it unless --retry-failed.  Per-frame status:
+OUT/<recording>/run_manifest.json.  One run per output recording folder at a time (a second
+one is refused).
+
+Exit status: 0 all selected frames done; 1 some frames failed (now or in an earlier run, not
+retried); 2 bad usage or input, or an OS error such as an unwritable or full --out (one line
+'error: ...'); 130 interrupted.
 """
 
 from __future__ import annotations
@@ -44,6 +52,8 @@ def parse_args(argv=None):
     p.add_argument("--body", choices=["anny", "smplx"], default="anny")
     p.add_argument("--model-path", type=Path, default=None, help="SMPL-X model file (--body smplx)")
     p.add_argument("--overwrite", action="store_true", help="refit frames that already have results")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="refit frames that failed in an earlier run, and results whose solver did not succeed")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--sequence", action="store_true",
                    help="fit each recording as a sequence (windows solved by Gauss-Newton; --solver then picks "
@@ -62,44 +72,58 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from prox_drake.cli import run_main
+
+    return run_main(lambda: _run(args, argv))
+
+
+def _run(args, argv) -> int:
     from prox_drake.body import load_body_model
     from prox_drake.fit.config import FitConfig, SolverConfig
-    from prox_drake.fit.run import fit_recording
+    from prox_drake.fit.run import fit_recording, select_frames
     from prox_drake.io import ProxDataset
 
-    try:
-        dataset = ProxDataset(args.dataset)
-        recordings = dataset.recordings() if args.recording == ["all"] else args.recording
-        unknown = [r for r in recordings if r not in dataset.recordings()]
-        if unknown:
-            raise InputError(args.dataset, f"no recording named {', '.join(unknown)}")
-        model = load_body_model(args.body, model_path=args.model_path)
-        config = FitConfig(mode=args.mode, solver=SolverConfig(name=args.solver), penetration=args.penetration,
-                           self_penetration=args.self_penetration)
-        failed = 0
-        if args.sequence:
-            from prox_drake.fit.run_sequence import fit_recording_sequence
-            from prox_drake.fit.sequence import SequenceConfig
+    dataset = ProxDataset(args.dataset)
+    recordings = dataset.recordings() if args.recording == ["all"] else args.recording
+    unknown = [r for r in recordings if r not in dataset.recordings()]
+    if unknown:
+        raise InputError(args.dataset, f"no recording named {', '.join(unknown)}")
+    if not recordings:
+        raise InputError(args.dataset, "no recordings (neither recordings/ nor keypoints/ has a folder)")
+    if args.out.exists() and not args.out.is_dir():
+        raise InputError(args.out, "--out is not a folder")
+    for rec in recordings:  # a bad --frames or frame name is an error before anything is loaded or fitted
+        select_frames(dataset.frames(rec), args.frames)
+    model = load_body_model(args.body, model_path=args.model_path)
+    config = FitConfig(mode=args.mode, solver=SolverConfig(name=args.solver), penetration=args.penetration,
+                       self_penetration=args.self_penetration)
+    header = {"argv": list(sys.argv if argv is None else argv)}
+    failed = 0
+    if args.sequence:
+        from prox_drake.fit.run_sequence import fit_recording_sequence
+        from prox_drake.fit.sequence import SequenceConfig
 
-            tracks = tuple(t.strip() for t in args.track_candidates.split(",") if t.strip() not in ("", "none"))
-            seq_config = SequenceConfig(frame=config, window=args.window, overlap=args.overlap,
-                                        iterations=args.iterations, track_candidates=tracks)
-        for rec in recordings:
-            if args.sequence:
-                summary = fit_recording_sequence(dataset, rec, model, seq_config, args.out, frames=args.frames,
-                                                 overwrite=args.overwrite, progress=not args.quiet,
-                                                 init_results=args.init_results)
-            else:
-                summary = fit_recording(dataset, rec, model, config, args.out, frames=args.frames,
-                                        overwrite=args.overwrite, progress=not args.quiet)
-            print(summary.line())
-            for frame, why in summary.failed:
-                print(f"  failed {frame}: {why}")
-            failed += len(summary.failed)
-    except (InputError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+        tracks = tuple(t.strip() for t in args.track_candidates.split(",") if t.strip() not in ("", "none"))
+        seq_config = SequenceConfig(frame=config, window=args.window, overlap=args.overlap,
+                                    iterations=args.iterations, track_candidates=tracks)
+    for rec in recordings:
+        if args.sequence:
+            summary = fit_recording_sequence(dataset, rec, model, seq_config, args.out, frames=args.frames,
+                                             overwrite=args.overwrite, progress=not args.quiet,
+                                             init_results=args.init_results, retry_failed=args.retry_failed,
+                                             header=header)
+        else:
+            summary = fit_recording(dataset, rec, model, config, args.out, frames=args.frames,
+                                    overwrite=args.overwrite, progress=not args.quiet,
+                                    retry_failed=args.retry_failed, header=header)
+        print(summary.line())
+        for frame, why in summary.failed:
+            print(f"  failed {frame}: {why}")
+        if summary.failed_before:
+            print(f"  {len(summary.failed_before)} frame(s) failed in an earlier run (--retry-failed refits them; "
+                  f"reasons in {args.out / rec / 'run_manifest.json'})")
+        failed += len(summary.failed) + len(summary.failed_before)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

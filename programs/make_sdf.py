@@ -17,12 +17,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from prox_drake.errors import InputError  # noqa: E402
+from prox_drake.cli import EXIT_CODES_EPILOG, run_main  # noqa: E402
 from prox_drake.scene import SDFGrid, load_scene_mesh  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=EXIT_CODES_EPILOG)
     ap.add_argument("mesh", type=Path, help="scene mesh (.ply, .obj, ...), world frame, metres")
     ap.add_argument("--dim", type=int, default=256, help="samples per axis (default 256, as in PROX)")
     ap.add_argument("--out", type=Path, required=True, help="output folder")
@@ -31,15 +31,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-cache", action="store_true", help="do not read or write the SDF cache")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
-    try:
-        t0 = time.perf_counter()
-        mesh = load_scene_mesh(args.mesh)
-        grid = SDFGrid.from_mesh(mesh, dim=args.dim, padding=args.padding, progress=not args.quiet,
-                                 cache=not args.no_cache)
-        jpath, npath = grid.save_prox(args.out, args.mesh.stem)
-    except InputError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    return run_main(lambda: _run(args))
+
+
+def _run(args) -> int:
+    t0 = time.perf_counter()
+    mesh = load_scene_mesh(args.mesh)
+    grid = SDFGrid.from_mesh(mesh, dim=args.dim, padding=args.padding, progress=not args.quiet,
+                             cache=not args.no_cache)
+    jpath, npath = grid.save_prox(args.out, args.mesh.stem)
     if not args.quiet:
         print(f"wrote {jpath} and {npath} ({grid.dim}^3, {len(mesh.faces)} faces, {time.perf_counter() - t0:.1f} s)")
     return 0

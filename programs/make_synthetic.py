@@ -16,6 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from prox_drake.cli import EXIT_CODES_EPILOG, run_main
 from prox_drake.synth.generate import SCENE_KINDS, SEQUENCE_KINDS, SynthConfig, dumps, generate
 from prox_drake.synth.keypoints import NoiseConfig
 
@@ -31,7 +32,8 @@ def _list(text: str, allowed: tuple) -> tuple:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog=EXIT_CODES_EPILOG)
     ap.add_argument("--out", required=True, type=Path, help="output dataset folder")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--scenes", type=lambda t: _list(t, SCENE_KINDS), default=SCENE_KINDS,
@@ -61,9 +63,7 @@ def main(argv=None) -> int:
         cfg = SynthConfig(args.out, args.seed, scenes=args.scenes, frames=args.frames, sequences=args.sequences,
                           sequence_frames=args.sequence_frames, sdf_dim=args.sdf_dim, image_scale=args.image_scale,
                           depth=not args.no_depth, noise=noise, progress=not args.no_progress, workers=args.workers)
-    summary = generate(cfg)
-    print(dumps(summary))
-    return 0
+    return run_main(lambda: print(dumps(generate(cfg))))
 
 
 if __name__ == "__main__":

@@ -33,3 +33,7 @@ class SceneError(InputError):
 
 class NoPersonError(InputError):
     """A keypoint file holds no usable detected person."""
+
+
+class LockedError(InputError):
+    """Another process holds the lock of an output folder (two runs must not fit the same frames)."""

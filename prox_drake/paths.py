@@ -57,6 +57,40 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[io.IOBase
         raise
 
 
+@contextlib.contextmanager
+def exclusive_lock(path: str | os.PathLike, what: str = "output folder") -> Iterator[None]:
+    """Hold ``fcntl.flock`` on ``path`` (created if missing) for the ``with`` block, or raise
+    ``LockedError`` at once if another process holds it (non-blocking: a second run on the same
+    output refuses instead of waiting or fitting the same frames twice).
+
+    The kernel drops the lock when the holder dies, so a killed run never leaves it stale.  The
+    file keeps the holder's pid, for the message.
+    """
+    import fcntl
+
+    from prox_drake.errors import LockedError
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~_UMASK)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:  # BlockingIOError (held), or a filesystem without flock
+        try:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+        finally:
+            os.close(fd)
+        raise LockedError(path.parent, f"{what} is in use by another run (pid {holder}, lock {path.name}); "
+                                       "wait for it to finish or choose another --out") from None
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
 def atomic_save_npz(path: str | os.PathLike, **arrays: Any) -> None:
     """``np.savez_compressed`` written atomically (no pickles: object arrays are refused)."""
     for key, value in arrays.items():

@@ -19,9 +19,15 @@ Examples:
 The work is split into tasks of --chunk-size consecutive frames of one recording.  Results go to
 OUT/<recording>/results/<frame>/000.npz (+ meshes/), as programs/fit.py writes them; progress is
 in OUT/batch_manifest.json, rewritten after every task.  Rerunning the same command redoes only
-unfinished work: frames with results are skipped, stale temporary files removed.  A failing task
-is retried --retries times, then reported.  Exit status: 0 all done, 1 some tasks failed, 2 bad
-arguments or input.
+unfinished work: frames with results are skipped, stale temporary files removed.  A frame that
+fails (bad input, an error in the fit, an implausible result) is reported with its reason in the
+manifest (its task's frame_errors) and gets OUT/<recording>/results/<frame>/000.failed.json; the
+task's other frames are kept, and reruns skip it unless --retry-failed.  A task failing as a
+whole is retried --retries times, then reported.  One run per output folder at a time.
+
+Exit status: 0 all done; 1 some frames or tasks failed (now or in an earlier run, not retried);
+2 bad usage or input, or an OS error such as an unwritable or full --out (one line 'error: ...');
+130 interrupted.
 """
 
 
@@ -46,34 +52,43 @@ def parse_args(argv=None):
     p.add_argument("--address", default=None,
                    help="Ray cluster address ('auto': the cluster this machine belongs to); default: a local instance")
     p.add_argument("--retries", type=int, default=2, help="retries of a failed task (default 2)")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="refit frames that failed in an earlier run, and results whose solver did not succeed")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    from prox_drake.cli import run_main
+
+    return run_main(lambda: _run(args, argv))
+
+
+def _run(args, argv) -> int:
     from prox_drake.batch.driver import plan_tasks, run_batch
     from prox_drake.batch.executors import make_executor
     from prox_drake.batch.tasks import BatchSpec
     from prox_drake.fit.config import FitConfig, SolverConfig
     from prox_drake.io import ProxDataset
 
-    try:
-        if args.chunk_size < 1 or args.retries < 0 or (args.workers is not None and args.workers < 1):
-            raise ValueError("--chunk-size and --workers must be >= 1, --retries >= 0")
-        if args.executor == "local" and args.address:
-            raise ValueError("--address needs --executor ray")
-        if args.body == "smplx" and args.model_path is None:
-            raise ValueError("--body smplx needs --model-path to the SMPL-X file")
-        dataset = ProxDataset(args.dataset)
-        recordings = dataset.recordings() if args.recording == ["all"] else args.recording
-        tasks = plan_tasks(dataset, recordings, args.frames, args.chunk_size)
-        config = FitConfig(mode=args.mode, solver=SolverConfig(name=args.solver), penetration=args.penetration)
-        spec = BatchSpec(dataset=str(args.dataset.resolve()), out=str(args.out.resolve()), config=config,
-                         body=args.body, model_path=str(args.model_path.resolve()) if args.model_path else None)
-    except (InputError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    if args.chunk_size < 1 or args.retries < 0 or (args.workers is not None and args.workers < 1):
+        raise ValueError("--chunk-size and --workers must be >= 1, --retries >= 0")
+    if args.executor == "local" and args.address:
+        raise ValueError("--address needs --executor ray")
+    if args.body == "smplx" and args.model_path is None:
+        raise ValueError("--body smplx needs --model-path to the SMPL-X file")
+    if args.out.exists() and not args.out.is_dir():
+        raise InputError(args.out, "--out is not a folder")
+    dataset = ProxDataset(args.dataset)
+    recordings = dataset.recordings() if args.recording == ["all"] else args.recording
+    if not recordings:
+        raise InputError(args.dataset, "no recordings (neither recordings/ nor keypoints/ has a folder)")
+    tasks = plan_tasks(dataset, recordings, args.frames, args.chunk_size)
+    config = FitConfig(mode=args.mode, solver=SolverConfig(name=args.solver), penetration=args.penetration)
+    spec = BatchSpec(dataset=str(args.dataset.resolve()), out=str(args.out.resolve()), config=config,
+                     body=args.body, model_path=str(args.model_path.resolve()) if args.model_path else None,
+                     retry_failed=args.retry_failed)
     try:
         executor = make_executor(args.executor, workers=args.workers, address=args.address)
     except Exception as exc:  # Ray raises ConnectionError, RuntimeError, ... for a bad address

@@ -2,7 +2,11 @@
 
 ``run_batch`` is what ``programs/fit_batch.py`` runs:
 
-1. tasks whose frames all have results are recorded as ``skipped`` and never dispatched;
+0. the driver takes every recording's output lock (``fit.run.recording_lock``; a second run on
+   the same output is refused, ``LockedError``) and finishes or discards interrupted writes;
+1. tasks whose frames all have results are recorded as ``skipped`` and never dispatched (frames
+   that failed before count as finished unless ``BatchSpec.retry_failed``, but such a task is
+   recorded ``failed`` with them in ``frame_errors``, so the manifest keeps naming them);
 2. each needed scene's SDF is loaded -- or built and cached, keyed on the mesh hash -- once, here,
    before any task starts, so workers never build one (a 256^3 build takes ~20 s, and many
    workers building the same grid at once would all pay for it); the executor then shares it
@@ -17,6 +21,7 @@ pydrake) happens in the workers.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +31,7 @@ from prox_drake.batch.manifest import Manifest, now
 from prox_drake.batch.tasks import BatchSpec, Task, make_frame_tasks
 from prox_drake.batch.worker import ScenePayload, run_task
 from prox_drake.errors import InputError
+from prox_drake.io.results import read_frame_failure, recover_frames
 
 
 @dataclass
@@ -55,7 +61,7 @@ class BatchSummary:
         out = [f"tasks: {len(self.done)} done, {len(self.failed)} failed, {len(self.skipped)} skipped "
                f"(already done) of {self.tasks}",
                f"frames: {self.frames_fitted} fitted in {self.seconds:.1f} s ({self.fps:.2f} frames/s), "
-               f"{self.frames_failed} with bad input"]
+               f"{self.frames_failed} failed (bad input, an error in the fit or an implausible result)"]
         out += [f"  failed {tid}: {why}" for tid, why in self.errors.items()]
         return out
 
@@ -111,28 +117,47 @@ def run_batch(spec: BatchSpec, tasks: list[Task], executor, retries: int = 2, pr
         task_fn: the worker function, ``task_fn(spec, task, scene_or_None) -> record dict``
             (``worker.run_task``; tests substitute fault-injecting ones).
     """
-    from tqdm import tqdm
-
-    from prox_drake.io import ProxDataset, write_run_config
+    from prox_drake.fit.run import recording_lock
 
     out = Path(spec.out)
     out.mkdir(parents=True, exist_ok=True)
     recordings = sorted({t.recording for t in tasks})
-    _clean_driver_tmp(out, recordings)
     ids = [t.task_id for t in tasks]
     if len(set(ids)) != len(ids):
         raise ValueError("task ids must be unique")
+    with contextlib.ExitStack() as locks:
+        for rec in recordings:  # held for the whole run; workers never take them (tasks own their frames)
+            locks.enter_context(recording_lock(out, rec))
+        _clean_driver_tmp(out, recordings)
+        for rec in recordings:
+            recover_frames(out, rec)
+        return _run_locked(spec, tasks, executor, retries, progress, header, task_fn, out, recordings)
+
+
+def _run_locked(spec, tasks, executor, retries, progress, header, task_fn, out, recordings) -> BatchSummary:
+    from tqdm import tqdm
+
+    from prox_drake.io import ProxDataset, write_run_config
+
     manifest = Manifest(out, {**spec.to_dict(), "executor": executor.name, "retries": retries, **(header or {})})
     summary = BatchSummary(tasks=len(tasks))
 
     todo: list[Task] = []
     frames_todo: dict[str, int] = {}
     for task in tasks:
-        missing = task.todo(out)
+        missing = task.todo(out, retry_failed=spec.retry_failed)
         if missing:
             todo.append(task)
             frames_todo[task.task_id] = len(missing)
             manifest.add(task, "pending", frames_todo=len(missing))
+        elif task.failed(out):
+            errors = {f: (read_frame_failure(out, task.recording, f) or {}).get("reason", "failed")
+                      for f in task.failed(out)}
+            error = f"{len(errors)} frame(s) failed in an earlier run (--retry-failed refits them)"
+            manifest.add(task, "failed", error=error, frame_errors=errors)
+            summary.failed.append(task.task_id)
+            summary.errors[task.task_id] = error
+            summary.frames_failed += len(errors)
         else:
             manifest.skip(task)
             summary.skipped.append(task.task_id)
@@ -162,11 +187,15 @@ def run_batch(spec: BatchSpec, tasks: list[Task], executor, retries: int = 2, pr
                               fitted=rec.get("fitted", []), already_done=rec.get("already_done", []),
                               frame_seconds=rec.get("frame_seconds", {}))
                 summary.frames_fitted += len(rec.get("fitted", []))
-                missing = task.todo(out)
-                if rec.get("frame_errors"):
-                    summary.frames_failed += len(rec["frame_errors"])
-                    error = f"bad input in {len(rec['frame_errors'])} frame(s)"
-                    manifest.add(task, "failed", error=error, frame_errors=rec["frame_errors"], **fields)
+                missing = task.missing(out)
+                frame_errors = {**rec.get("failed_before", {}), **rec.get("frame_errors", {})}
+                if frame_errors:
+                    summary.frames_failed += len(frame_errors)
+                    error = (f"{len(frame_errors)} frame(s) failed: "
+                             + ", ".join(f"{f} ({why[:120]})" for f, why in list(frame_errors.items())[:3])
+                             + (" ..." if len(frame_errors) > 3 else ""))
+                    manifest.add(task, "failed", error=error, frame_errors=frame_errors,
+                                 unsuccessful=rec.get("unsuccessful", []), **fields)
                 elif missing:
                     # The worker says it wrote them, but the driver cannot see them: the output
                     # folder is not the same filesystem on the workers.
@@ -177,7 +206,11 @@ def run_batch(spec: BatchSpec, tasks: list[Task], executor, retries: int = 2, pr
                     manifest.add(task, "done", **fields)
             else:
                 error = outcome.error
-                manifest.add(task, "failed", error=error, traceback=outcome.traceback, **fields)
+                # What the attempts left on disk: their finished frames are kept and named.
+                done_now = [f for f in task.frames if f not in task.missing(out) and f not in task.failed(out)]
+                manifest.add(task, "failed", error=error, traceback=outcome.traceback, frames_with_result=done_now,
+                             frame_errors={f: (read_frame_failure(out, task.recording, f) or {}).get("reason", "")
+                                           for f in task.failed(out)}, **fields)
             if error is None:
                 summary.done.append(task.task_id)
             else:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from prox_drake.fit.config import FitConfig
-from prox_drake.io.results import result_done
+from prox_drake.io.results import frame_status, needs_fit, result_done
 
 TASK_KINDS = ("frames", "window")
 
@@ -29,6 +29,8 @@ class BatchSpec:
         config: the per-frame fit configuration.
         body: body model name ("anny" or "smplx").
         model_path: the SMPL-X file for ``body="smplx"`` (readable by every worker).
+        retry_failed: refit frames that failed in an earlier run (failure record) and results
+            whose solver did not succeed; otherwise those are skipped like finished frames.
     """
 
     dataset: str
@@ -36,10 +38,11 @@ class BatchSpec:
     config: FitConfig = field(default_factory=FitConfig)
     body: str = "anny"
     model_path: str | None = None
+    retry_failed: bool = False
 
     def to_dict(self) -> dict:
         return {"dataset": self.dataset, "out": self.out, "body": self.body, "model_path": self.model_path,
-                "fit": self.config.to_dict()}
+                "retry_failed": self.retry_failed, "fit": self.config.to_dict()}
 
 
 @dataclass(frozen=True)
@@ -72,9 +75,18 @@ class Task:
         """True if every frame of the task has a complete result (the npz is written last)."""
         return all(result_done(out, self.recording, f) for f in self.frames)
 
-    def todo(self, out: str | Path) -> list[str]:
-        """The task's frames without a result yet."""
-        return [f for f in self.frames if not result_done(out, self.recording, f)]
+    def todo(self, out: str | Path, retry_failed: bool = False) -> list[str]:
+        """The task's frames to fit: no result and no failure record yet, or (``retry_failed``)
+        failed or unsuccessful ones (``io.results.needs_fit``)."""
+        return [f for f in self.frames if needs_fit(out, self.recording, f, retry_failed=retry_failed)]
+
+    def failed(self, out: str | Path) -> list[str]:
+        """The task's frames that have a failure record and no result."""
+        return [f for f in self.frames if frame_status(out, self.recording, f, check_success=False) == "failed"]
+
+    def missing(self, out: str | Path) -> list[str]:
+        """The task's frames with neither a complete result nor a failure record."""
+        return [f for f in self.frames if frame_status(out, self.recording, f, check_success=False) == "todo"]
 
 
 def make_frame_tasks(recording: str, frames: list[str], chunk_size: int) -> list[Task]:

@@ -6,11 +6,16 @@ runs many tasks pays for them once: the body model (~4 s to load ANNY, ~240 MB, 
 ship with every task), the datasets, and the scenes (mesh + AABB tree + SDF; LRU-bounded because
 a long-lived worker may see every scene of a dataset).
 
-Fault tolerance lives here too: a task first deletes stale ``.tmp`` files a killed predecessor
-left in its frames' folders, then skips frames that already have a result, so a retried or
-resumed task only fits what is missing.  Bad input in a frame (``InputError``: missing file, no
-person) is deterministic, so it is reported per frame and not retried; any other exception
-propagates and the executor retries the whole task.
+Fault tolerance lives here too: a task first finishes or discards interrupted writes a killed
+predecessor left in its frames (``io.results.recover_frames``: staged results, stale ``.tmp``
+files), then skips frames that already have a result (or failed before, unless
+``BatchSpec.retry_failed``), so a retried or resumed task only fits what is missing.  Every
+exception of one frame (bad input, a ``RecursionError`` in a parser, a bug in the fit; not
+KeyboardInterrupt/SystemExit) and every implausible result (``fit.checks``) fails only that
+frame: it gets a failure record, is listed in the task's ``frame_errors`` (so the manifest names
+it) and the task's other frames are fitted and kept.  Only what is not one frame's fault -- an
+``OSError`` while writing (disk full), a failure to load the model or the scene -- propagates,
+and the executor retries the whole task (frames written so far stay done).
 """
 
 from __future__ import annotations
@@ -25,8 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from prox_drake.batch.tasks import BatchSpec, Task
-from prox_drake.errors import InputError
-from prox_drake.io.results import frame_dir, mesh_path, result_done
+from prox_drake.io.results import frame_status, read_frame_failure, recover_frames, write_frame_failure
 
 MAX_CACHED_SCENES = 4
 
@@ -97,24 +101,15 @@ def scene(ds, scene_name: str, payload: ScenePayload | None):
 
 
 def clean_stale_tmp(out: str | Path, rec: str, frames) -> int:
-    """Delete ``.*.tmp`` files (from ``paths.atomic_open``) in the frames' result and mesh folders.
+    """Remove what killed writers left in the frames: ``.*.tmp`` files (from
+    ``paths.atomic_open``) and uncommitted staging folders (committed ones are rolled forward).
 
-    Only a writer killed mid-write leaves them (``atomic_open`` removes its temporary file on any
-    exception), and nothing else writes into a task's frame folders while the task runs, so they
-    are safe to remove.  Returns how many were removed.
+    Nothing else writes into a task's frames while the task runs (the driver holds the
+    recording's lock, tasks own disjoint frames), so this is safe.  Returns how many stale
+    temporaries were removed.
     """
-    removed = 0
-    for frame in frames:
-        for folder in (frame_dir(out, rec, frame), mesh_path(out, rec, frame).parent):
-            if not folder.is_dir():
-                continue
-            for tmp in folder.glob(".*.tmp"):
-                try:
-                    tmp.unlink()
-                    removed += 1
-                except FileNotFoundError:
-                    pass
-    return removed
+    counts = recover_frames(out, rec, frames)
+    return counts["tmp_removed"] + counts["discarded"]
 
 
 def worker_id() -> str:
@@ -122,43 +117,66 @@ def worker_id() -> str:
 
 
 def run_task(spec: BatchSpec, task: Task, scene_payload: ScenePayload | None = None) -> dict:
-    """Run one task: fit and write every frame of it that has no result yet.
+    """Run one task: fit and write every frame of it that needs it (``Task.todo``).
 
-    Returns a JSON-able record: ``fitted`` and ``already_done`` frame lists, ``frame_errors``
-    (frame -> message, bad input), ``frame_seconds``, ``seconds``, ``stale_tmp_removed`` and
-    ``worker`` (host:pid).  Raises on anything but bad frame input, so the executor retries.
+    Returns a JSON-able record: ``fitted``, ``already_done`` and ``unsuccessful`` (fitted, solver
+    without success) frame lists, ``frame_errors`` (frame -> reason: failed in this run),
+    ``failed_before`` (frame -> reason: failed in an earlier run, skipped), ``frame_seconds``,
+    ``seconds``, ``stale_tmp_removed`` and ``worker`` (host:pid).  Raises only on what is not one
+    frame's fault (see the module docstring), so the executor retries.
     """
     t_start = time.perf_counter()
     if task.kind != "frames":
         raise NotImplementedError(f"task kind {task.kind!r} has no runner yet (task {task.task_id})")
     from prox_drake.fit.frame import fit_frame
-    from prox_drake.fit.run import frame_data, to_result
+    from prox_drake.fit.run import ImplausibleResult, failure_reason, frame_data, plausibility_problems, to_result
     from prox_drake.io import write_frame_result
 
     config = spec.config
-    record = {"task_id": task.task_id, "fitted": [], "already_done": [], "frame_errors": {}, "frame_seconds": {},
-              "worker": worker_id()}
-    record["stale_tmp_removed"] = clean_stale_tmp(spec.out, task.recording, task.frames)
+    rec = task.recording
+    record = {"task_id": task.task_id, "fitted": [], "already_done": [], "unsuccessful": [], "frame_errors": {},
+              "failed_before": {}, "frame_seconds": {}, "worker": worker_id()}
+    record["stale_tmp_removed"] = clean_stale_tmp(spec.out, rec, task.frames)
     todo = []
     for frame in task.frames:
-        (record["already_done"] if result_done(spec.out, task.recording, frame) else todo).append(frame)
+        status = frame_status(spec.out, rec, frame, check_success=spec.retry_failed)
+        if status == "todo" or (spec.retry_failed and status in ("failed", "unsuccessful")):
+            todo.append((frame, status))
+        elif status == "failed":
+            record["failed_before"][frame] = (read_frame_failure(spec.out, rec, frame) or {}).get("reason", "failed")
+        else:
+            record["already_done"].append(frame)
     if todo:
         ds = dataset(spec.dataset)
         model = body_model(spec.body, spec.model_path)
-        scene_name = ds.scene_of(task.recording)
+        scene_name = ds.scene_of(rec)
         camera = ds.camera(scene_name)
         bundle = scene(ds, scene_name, scene_payload) if config.uses_scene else None
-        for frame in todo:
+        for frame, status in todo:
             t0 = time.perf_counter()
-            try:
-                data = frame_data(ds, task.recording, frame, camera, bundle, config)
+            stage = "input"
+            try:  # everything but writing: a failure here is this frame's, never the task's
+                data = frame_data(ds, rec, frame, camera, bundle, config)
+                stage = "fit"
                 fit = fit_frame(model, data, config)
-            except InputError as exc:
-                record["frame_errors"][frame] = str(exc)
+                result = to_result(model, fit)
+                stage = "check"
+                problems = plausibility_problems(model, fit.params, result, data)
+                if problems:
+                    raise ImplausibleResult("; ".join(problems))
+            except Exception as exc:
+                path = ds.keypoints_path(rec, frame)
+                why = failure_reason(exc, path) if stage != "check" else f"{path}: implausible result: {exc}"
+                write_frame_failure(spec.out, rec, frame, why, stage=stage, exception=type(exc).__name__,
+                                    worker=record["worker"])
+                record["frame_errors"][frame] = why
                 continue
-            # overwrite=False: if another writer finished this frame meanwhile, keep its result.
-            write_frame_result(spec.out, task.recording, frame, to_result(model, fit), overwrite=False)
+            # overwrite=False for a new frame: if another writer finished it meanwhile, keep its
+            # result; a retried unsuccessful result is replaced.
+            write_frame_result(spec.out, rec, frame, result, overwrite=status == "unsuccessful")
             record["fitted"].append(frame)
+            if not fit.success:
+                record["unsuccessful"].append(frame)
             record["frame_seconds"][frame] = round(time.perf_counter() - t0, 3)
     record["seconds"] = round(time.perf_counter() - t_start, 3)
     return record

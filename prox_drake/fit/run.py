@@ -1,14 +1,29 @@
 """Fit whole recordings of a PROX-layout dataset, frame by frame, resumably.
 
-Reads each frame through ``prox_drake.io.ProxDataset``, fits it with ``fit_frame``, and writes
-PROX's result layout atomically (``<out>/<rec>/results/<frame>/000.npz`` + mesh).  Frames
-already written are skipped (unless ``overwrite``); a bad frame (missing or broken file, no
-person) is reported and skipped, never fatal, and never touches results already written.
+Reads each frame through ``prox_drake.io.ProxDataset``, fits it with ``fit_frame``, checks the
+result (``fit.checks``) and writes PROX's result layout (``<out>/<rec>/results/<frame>/000.npz``
++ mesh; the frame's files become visible together, see ``io.results``).  Integrity:
+
+* one run per recording folder: ``<out>/<rec>/.lock`` (``paths.exclusive_lock``); a second
+  run on it is refused with ``LockedError`` (exit 2);
+* at the start, interrupted writes are finished or discarded and stale temporaries removed
+  (``io.results.recover_frames``);
+* every exception of a frame (not KeyboardInterrupt/SystemExit) -- bad input, a bug, a
+  ``RecursionError`` on a 100,000-deep JSON -- and every implausible result fails only that
+  frame: it gets a failure record with the reason (``io.results.write_frame_failure``), never a
+  result, and the run goes on; an ``OSError`` while *writing* (disk full, ...) stops the run,
+  leaving what was written complete;
+* frames already done, or failed before, are skipped unless ``overwrite`` / ``retry_failed``
+  (which also refits results whose solver did not succeed);
+* ``<out>/<rec>/run_manifest.json`` (rewritten atomically after every frame) holds each
+  frame's status (done / unsuccessful / failed / pending) with the reason of a failure.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,9 +32,17 @@ import numpy as np
 
 from prox_drake.body import BodyModel
 from prox_drake.errors import InputError
+from prox_drake.fit.checks import PlausibilityLimits, check_fit
 from prox_drake.fit.config import FitConfig
-from prox_drake.fit.frame import FrameData, FrameFit, fit_frame
-from prox_drake.io import FrameResult, ProxDataset, result_done, write_frame_result, write_run_config
+from prox_drake.fit.frame import FrameData, FrameFit, fit_frame, scene_box
+from prox_drake.fit.terms import prox_joint_weights
+from prox_drake.io import FrameResult, ProxDataset, write_frame_result, write_run_config
+from prox_drake.io.results import frame_status, read_frame_failure, recover_frames, write_frame_failure
+from prox_drake.paths import atomic_write_json, exclusive_lock
+from prox_drake.rotations import rodrigues
+
+LOCK_NAME = ".lock"
+RUN_MANIFEST = "run_manifest.json"
 
 
 @dataclass
@@ -31,21 +54,122 @@ class RecordingSummary:
     done_before: list[str] = field(default_factory=list)
     failed: list[tuple[str, str]] = field(default_factory=list)
     times: list[float] = field(default_factory=list)
+    failed_before: list[tuple[str, str]] = field(default_factory=list)  # skipped: failed in an earlier run
+    unsuccessful: list[str] = field(default_factory=list)  # fitted, but the solver reported no success
+    recovered: dict = field(default_factory=dict)  # io.results.recover_frames counts
+
+    @property
+    def all_done(self) -> bool:
+        """Every selected frame has a result (none failed now or before)."""
+        return not self.failed and not self.failed_before
 
     def line(self) -> str:
         med = f", median {np.median(self.times):.2f} s/frame" if self.times else ""
-        return (f"{self.recording}: {len(self.fitted)} fitted, {len(self.done_before)} already done, "
-                f"{len(self.failed)} failed{med}")
+        before = f" (+{len(self.failed_before)} failed before, not retried)" if self.failed_before else ""
+        unsuc = f", {len(self.unsuccessful)} of them without solver success" if self.unsuccessful else ""
+        return (f"{self.recording}: {len(self.fitted)} fitted{unsuc}, {len(self.done_before)} already done, "
+                f"{len(self.failed)} failed{before}{med}")
+
+
+def failure_reason(exc: BaseException, path: str | os.PathLike | None) -> str:
+    """One line naming the frame's file and the problem (InputError messages already do)."""
+    if isinstance(exc, InputError):
+        text = str(exc)
+    else:
+        text = f"{path}: {type(exc).__name__}: {exc}" if path is not None else f"{type(exc).__name__}: {exc}"
+    text = " ".join(text.split())
+    return text if len(text) <= 400 else text[:397] + "..."
+
+
+class RunManifest:
+    """``<out>/<rec>/run_manifest.json``: per-frame status of a recording's runs, rewritten
+    atomically (as ``batch/manifest.py``), so a reader always sees a complete file.
+
+    ``frames``: frame -> {status: done | unsuccessful | failed | pending, reason, stage,
+    seconds, finished}; frames of earlier runs not selected now are kept.  ``runs``: one line
+    per run (started, finished, counts).
+    """
+
+    def __init__(self, out: str | Path, rec: str, header: dict | None = None):
+        self.path = Path(out) / rec / RUN_MANIFEST
+        try:
+            previous = json.loads(self.path.read_text())
+            previous = previous if isinstance(previous, dict) else {}
+        except (OSError, ValueError):
+            previous = {}
+        self.data = {"version": 1, "recording": rec, "updated": _now(), "counts": {},
+                     "runs": list(previous.get("runs", []))[-50:], "frames": dict(previous.get("frames", {}))}
+        self.run = {"started": _now(), "finished": None, **(header or {})}
+        self.data["runs"].append(self.run)
+
+    def set(self, frame: str, status: str, **fields):
+        self.data["frames"][frame] = {"status": status, **fields}
+
+    def write(self, finished: bool = False):
+        counts: dict[str, int] = {}
+        for record in self.data["frames"].values():
+            counts[record.get("status", "?")] = counts.get(record.get("status", "?"), 0) + 1
+        self.data["counts"] = counts
+        self.data["updated"] = _now()
+        if finished:
+            self.run["finished"] = self.data["updated"]
+            self.run["counts"] = counts
+        atomic_write_json(self.path, self.data)
+
+
+def _now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+def recording_lock(out: str | Path, rec: str):
+    """The exclusive lock of ``<out>/<rec>`` (a context manager; ``LockedError`` if held)."""
+    return exclusive_lock(Path(out) / rec / LOCK_NAME, f"results folder {Path(out) / rec}")
+
+
+def plausibility_problems(model: BodyModel, params, result: FrameResult, data: FrameData,
+                          limits: PlausibilityLimits = PlausibilityLimits()) -> list[str]:
+    """``checks.check_fit`` of a result against its frame's detections, camera and scene box."""
+    arrays = {"vertices": result.vertices, "joints": result.joints, "keypoints": result.keypoints,
+              **{f"param {k}": v for k, v in result.params.items()}}
+    finite = all(np.all(np.isfinite(np.asarray(v, float))) for v in arrays.values())
+    rest = model.forward(model.rest_params(params.shape)).vertices if finite else np.zeros((1, 3))
+    with np.errstate(all="ignore"):
+        uv, depth = data.camera.project(np.asarray(result.keypoints, float))
+    box = scene_box(data.scene) if data.scene is not None else None
+    return check_fit(arrays=arrays, rest_vertices=rest, body_up=model.body_up,
+                     R_WB=rodrigues(np.asarray(params.global_rotation, float)) if finite else np.eye(3),
+                     uv=uv, depth=depth, detected=np.asarray(data.keypoints, float),
+                     image_size=(data.camera.width, data.camera.height), weights=prox_joint_weights(),
+                     scene_box=box, vertices_W=result.vertices, limits=limits)
 
 
 def select_frames(frames: list[str], spec: str | None) -> list[str]:
-    """Frames by a spec: None (all), "a:b" or "a:b:step" (0-based slice), or "name1,name2"."""
-    if not spec:
+    """Frames by a spec: None (all), "a:b" or "a:b:step" (0-based slice), or "name1,name2".
+
+    Raises:
+        InputError: a malformed spec (``1:2:3:4``, non-integers, step 0), unknown names, or a
+        selection that is empty (``10:20`` of a 4-frame recording): a run that would do
+        nothing is a mistake in the command line, not success.
+    """
+    if spec is None:
         return frames
     if ":" in spec:
-        parts = [int(p) if p else None for p in spec.split(":")]
-        return frames[slice(*parts)]
+        pieces = spec.split(":")
+        if len(pieces) > 3:
+            raise InputError(None, f"--frames {spec!r}: expected 'a:b' or 'a:b:step', got {len(pieces)} fields")
+        try:
+            parts = [int(p) if p.strip() else None for p in pieces]
+        except ValueError:
+            raise InputError(None, f"--frames {spec!r}: 'a:b[:step]' needs integers") from None
+        if len(parts) == 3 and parts[2] == 0:
+            raise InputError(None, f"--frames {spec!r}: step must not be 0")
+        chosen = frames[slice(*parts)]
+        if not chosen:
+            raise InputError(None, f"--frames {spec!r} selects no frame of the {len(frames)} in the recording")
+        return chosen
     wanted = [s.strip() for s in spec.split(",") if s.strip()]
+    if not wanted:
+        raise InputError(None, f"--frames {spec!r} names no frame")
     missing = [w for w in wanted if w not in frames]
     if missing:
         raise InputError(None, f"frames not in the recording: {', '.join(missing)}")
@@ -88,33 +212,87 @@ def to_result(model: BodyModel, fit: FrameFit) -> FrameResult:
 
 
 def fit_recording(dataset: ProxDataset, rec: str, model: BodyModel, config: FitConfig, out: str | Path,
-                  frames: str | None = None, overwrite: bool = False, progress: bool = True) -> RecordingSummary:
-    """Fit the frames of one recording and write the results (see module docstring)."""
+                  frames: str | None = None, overwrite: bool = False, progress: bool = True,
+                  retry_failed: bool = False, limits: PlausibilityLimits | None = PlausibilityLimits(),
+                  header: dict | None = None) -> RecordingSummary:
+    """Fit the frames of one recording and write the results (see module docstring).
+
+    Args:
+        retry_failed: also refit frames that failed before or whose result is unsuccessful.
+        limits: plausibility bounds of the results (None: no checks).
+        header: extra fields for this run's line in the run manifest (e.g. the command line).
+
+    Raises:
+        LockedError: another run holds ``<out>/<rec>``; InputError: a bad selection or
+        recording; OSError: the output cannot be written (nothing half-written is left).
+    """
     from tqdm import tqdm
 
     summary = RecordingSummary(rec)
     all_frames = select_frames(dataset.frames(rec), frames)
-    write_run_config(out, rec, {"fit": config.to_dict(), "model": model.name, "dataset": str(dataset.root)})
-    todo = []
-    for f in all_frames:
-        (summary.done_before if (not overwrite and result_done(out, rec, f)) else todo).append(f)
-    if not todo:
-        return summary
+    with recording_lock(out, rec):
+        summary.recovered = recover_frames(out, rec)
+        write_run_config(out, rec, {"fit": config.to_dict(), "model": model.name, "dataset": str(dataset.root)})
+        manifest = RunManifest(out, rec, header)
+        todo = []
+        for f in all_frames:
+            status = frame_status(out, rec, f, check_success=retry_failed)
+            if overwrite or status == "todo" or (retry_failed and status in ("failed", "unsuccessful")):
+                todo.append(f)
+                manifest.set(f, "pending")
+            elif status == "failed":
+                why = (read_frame_failure(out, rec, f) or {}).get("reason", "failed")
+                summary.failed_before.append((f, why))
+                manifest.set(f, "failed", reason=why, **{k: v for k, v in manifest.data["frames"].get(f, {}).items()
+                                                        if k in ("stage", "finished")})
+            else:
+                summary.done_before.append(f)
+                if manifest.data["frames"].get(f, {}).get("status") not in ("done", "unsuccessful"):
+                    manifest.set(f, status)
+        manifest.write()
+        if todo:
+            _fit_frames(dataset, rec, model, config, out, todo, summary, manifest, limits, progress, tqdm)
+        manifest.write(finished=True)
+    return summary
+
+
+def _fit_frames(dataset, rec, model, config, out, todo, summary, manifest, limits, progress, tqdm) -> None:
     scene_name = dataset.scene_of(rec)
     camera = dataset.camera(scene_name)
     scene = load_scene_for(dataset, scene_name, progress) if config.uses_scene else None
-    bar = tqdm(todo, desc=rec, unit="frame", disable=not progress)
+    bar = tqdm(todo, desc=rec, unit="frame", disable=not progress, file=sys.stderr)
     for frame in bar:
         t0 = time.perf_counter()
-        try:
+        stage = "input"
+        try:  # everything but writing: a failure here is this frame's, never the run's
             data = frame_data(dataset, rec, frame, camera, scene, config)
+            stage = "fit"
             fit = fit_frame(model, data, config)
-        except InputError as exc:  # bad input: report, skip, keep going
-            summary.failed.append((frame, str(exc)))
-            bar.write(f"skipped {frame}: {exc}")
+            result = to_result(model, fit)
+            stage = "check"
+            problems = plausibility_problems(model, fit.params, result, data, limits) if limits else []
+            if problems:
+                raise ImplausibleResult("; ".join(problems))
+        except Exception as exc:
+            why = failure_reason(exc, dataset.keypoints_path(rec, frame)) if stage != "check" else \
+                f"{dataset.keypoints_path(rec, frame)}: implausible result: {exc}"
+            write_frame_failure(out, rec, frame, why, stage=stage, exception=type(exc).__name__)
+            summary.failed.append((frame, why))
+            manifest.set(frame, "failed", reason=why, stage=stage, finished=_now())
+            manifest.write()
+            bar.write(f"failed {frame}: {why}", file=sys.stderr)
             continue
-        write_frame_result(out, rec, frame, to_result(model, fit), overwrite=True)
+        write_frame_result(out, rec, frame, result, overwrite=True)
+        seconds = time.perf_counter() - t0
         summary.fitted.append(frame)
-        summary.times.append(time.perf_counter() - t0)
+        summary.times.append(seconds)
+        if not fit.success:
+            summary.unsuccessful.append(frame)
+        manifest.set(frame, "done" if fit.success else "unsuccessful", seconds=round(seconds, 3), finished=_now(),
+                     **({} if fit.success else {"reason": result.status}))
+        manifest.write()
         bar.set_postfix(s_per_frame=f"{np.median(summary.times):.2f}", ok=f"{fit.success}")
-    return summary
+
+
+class ImplausibleResult(Exception):
+    """A fitted result failed a plausibility check (``fit.checks``); the message lists why."""

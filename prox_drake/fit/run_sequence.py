@@ -11,7 +11,12 @@ Windows follow ``sequence.window_plan``; each frame is written by exactly one wi
 a window whose kept frames all have results is skipped; the next window then reads its pinned
 frames and the sequence's shape back from those results, so a resumed run continues the
 same trajectory (its free overlap frames start from ``init``/tracking instead of the
-skipped window's unsaved values).  Only one window's frames are held in memory; the backward
+skipped window's unsaved values).  Integrity as in ``run.py``: the recording folder's lock,
+recovery of interrupted writes at the start, ``run_manifest.json``; a window whose fit raises
+(anything but KeyboardInterrupt/SystemExit) fails its frames with the reason and the next
+window goes on; a frame whose result fails the plausibility checks (``fit.checks``) is
+recorded as failed instead of written; failed frames are skipped by reruns unless
+``retry_failed``.  Only one window's frames are held in memory; the backward
 tracking seed (``SequenceConfig.track_candidates``) is computed first, one frame at a time,
 from the recording's last frame back to the first window still to fit, and kept as params only.
 """
@@ -19,6 +24,7 @@ from the recording's last frame back to the first window still to fit, and kept 
 from __future__ import annotations
 
 import json
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +34,19 @@ import numpy as np
 from prox_drake.body import BodyModel, BodyParams
 from prox_drake.errors import InputError
 from prox_drake.fit.frame import FrameData
-from prox_drake.fit.run import RecordingSummary, frame_data, load_scene_for, select_frames
+from prox_drake.fit.checks import PlausibilityLimits
+from prox_drake.fit.run import (
+    ImplausibleResult,
+    RecordingSummary,
+    RunManifest,
+    _now,
+    failure_reason,
+    frame_data,
+    load_scene_for,
+    plausibility_problems,
+    recording_lock,
+    select_frames,
+)
 from prox_drake.fit.sequence import (
     SequenceConfig,
     fit_window_candidates,
@@ -37,7 +55,8 @@ from prox_drake.fit.sequence import (
     tracked_seeds,
     window_plan,
 )
-from prox_drake.io import FrameResult, ProxDataset, read_frame_result, result_done, write_frame_result, write_run_config
+from prox_drake.io import FrameResult, ProxDataset, read_frame_result, write_frame_result, write_run_config
+from prox_drake.io.results import frame_status, read_frame_failure, recover_frames, write_frame_failure
 
 
 @dataclass
@@ -75,8 +94,8 @@ def _load(dataset: ProxDataset, rec: str, frame: str, camera, scene, config: Seq
     """(FrameData or None, reason): None when the keypoints are unreadable or nobody was seen."""
     try:
         data = frame_data(dataset, rec, frame, camera, scene, config.frame)
-    except InputError as exc:
-        return None, str(exc)
+    except Exception as exc:  # any unreadable frame (a RecursionError too) is bridged like a missing detection
+        return None, failure_reason(exc, dataset.keypoints_path(rec, frame))
     if not np.any(np.asarray(data.keypoints)[:, 2] > 0):
         return None, f"{data.name}: no keypoint has positive confidence"
     return data, ""
@@ -123,7 +142,9 @@ def _track_backward(dataset: ProxDataset, rec: str, names: list[str], first: int
 def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, config: SequenceConfig,
                            out: str | Path, frames: str | None = None, overwrite: bool = False,
                            progress: bool = True, init_results: str | Path | None = None,
-                           on_window=None) -> SequenceSummary:
+                           on_window=None, retry_failed: bool = False,
+                           limits: PlausibilityLimits | None = PlausibilityLimits(),
+                           header: dict | None = None) -> SequenceSummary:
     """Fit the selected frames of one recording as one sequence (see the module docstring).
 
     Args:
@@ -133,76 +154,121 @@ def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, con
         on_window: optional callable(start, end, keep_start, keep_end, report, seconds) called
             after each fitted window has been written (``seconds``: the window's wall time,
             loading and writing included); the benchmark records time and memory per window.
+        retry_failed: refit windows holding frames that failed or are unsuccessful.
+        limits: plausibility bounds of each frame's result (None: no checks).
+        header: extra fields for this run's line in ``run_manifest.json``.
     """
-    from tqdm import tqdm
-
     summary = SequenceSummary(rec)
     names = select_frames(dataset.frames(rec), frames)
+    with recording_lock(out, rec):
+        summary.recovered = recover_frames(out, rec)
+        manifest = RunManifest(out, rec, header)
+        _fit_sequence(dataset, rec, model, config, out, names, overwrite, progress, init_results, on_window,
+                      retry_failed, limits, summary, manifest)
+        manifest.write(finished=True)
+    return summary
+
+
+def _fit_sequence(dataset, rec, model, config, out, names, overwrite, progress, init_results, on_window,
+                  retry_failed, limits, summary, manifest) -> None:
+    from tqdm import tqdm
+
     write_run_config(out, rec, {"sequence": config.to_dict(), "fit": config.frame.to_dict(), "model": model.name,
                                 "dataset": str(dataset.root), "init": str(init_results) if init_results else "track"})
     plan = window_plan(len(names), config.window, config.overlap)
     todo = []
+    status = {f: ("todo" if overwrite else frame_status(out, rec, f, check_success=retry_failed)) for f in names}
+    redo = ("todo", "failed", "unsuccessful") if retry_failed else ("todo",)
     for s, e, ks, ke in plan:
         kept = names[ks:ke]
-        if not overwrite and all(result_done(out, rec, f) for f in kept):
-            summary.done_before += kept
+        if not any(status[f] in redo for f in kept):
+            for f in kept:
+                if status[f] == "failed":
+                    why = (read_frame_failure(out, rec, f) or {}).get("reason", "failed")
+                    summary.failed_before.append((f, why))
+                    manifest.set(f, "failed", reason=why)
+                else:
+                    summary.done_before.append(f)
+                    manifest.set(f, status[f])
             summary.windows_skipped += 1
         else:
             todo.append((s, e, ks, ke))
+            for f in kept:
+                manifest.set(f, "pending")
+    manifest.write()
     if not todo:
-        return summary
+        return
     scene_name = dataset.scene_of(rec)
     camera = dataset.camera(scene_name)
     scene = load_scene_for(dataset, scene_name, progress) if config.frame.uses_scene else None
     backward = None
     if init_results is not None and "backward" in config.track_candidates:
-        backward = _track_backward(dataset, rec, names, todo[0][0], model, config, camera, scene, init_results,
-                                   progress)
+        try:  # a seed only: if it cannot be computed the windows go on without it
+            backward = _track_backward(dataset, rec, names, todo[0][0], model, config, camera, scene, init_results,
+                                       progress)
+        except Exception as exc:
+            print(f"warning: {rec}: backward tracking failed, windows use their other seeds: "
+                  f"{failure_reason(exc, None)}", file=sys.stderr)
     memory: dict[int, BodyParams] = {}  # results of the last fitted window (also its unsaved overlap frames)
     shape = None
-    bar = tqdm(total=len(names), desc=rec, unit="frame", disable=not progress, initial=len(summary.done_before))
+    bar = tqdm(total=len(names), desc=rec, unit="frame", disable=not progress, file=sys.stderr,
+               initial=len(summary.done_before) + len(summary.failed_before))
     for k, (s, e, ks, ke) in enumerate(plan):
         if (s, e, ks, ke) not in todo:
             memory = {}
             continue
         t0 = time.perf_counter()
-        loaded = [_load(dataset, rec, f, camera, scene, config) for f in names[s:e]]
-        data: list[FrameData | None] = [d for d, _ in loaded]
-        previous: dict[int, BodyParams] = {}
-        for i in range(s, e):  # frames earlier windows output (on disk) or computed (memory)
-            p = None
-            if i < ks:
-                p = memory.get(i) if i in memory else _read_params(model, out, rec, names[i])
-            elif i in memory:
-                p = memory[i]
-            if p is not None:
-                previous[i - s] = p
-        if k > 0 and shape is None:
-            shape = next((p.shape.copy() for i, p in sorted(previous.items()) if i < ks - s), None)
-        n_pin = ks - s if config.pinned is None else min(config.pinned, ks - s)
-        pinned = {i: previous[i] for i in range(n_pin) if i in previous}
-        if all(d is None for d in data):
-            for f, (_, why) in zip(names[ks:ke], loaded[ks - s:ke - s]):
-                summary.failed.append((f, f"no frame of window {s}:{e} has a detection ({why})"))
+        try:  # everything but writing: a failure here fails this window's frames, never the run
+            fitted = _fit_window(dataset, rec, model, config, out, names, (s, e, ks, ke), k, camera, scene, backward,
+                                 init_results, memory, shape)
+        except Exception as exc:
+            fitted = None
+            why = f"window {s}:{e} ({names[s]} .. {names[e - 1]}): {failure_reason(exc, None)}"
+            failures = [(f, why, "fit", type(exc).__name__) for f in names[ks:ke]]
+        else:
+            if fitted[0] is None:  # nobody detected in the whole window: nothing to fit
+                failures = [(f, f"no frame of window {s}:{e} has a detection ({why})", "input", "")
+                            for f, (_, why) in zip(names[ks:ke], fitted[2][ks - s:ke - s])]
+                fitted = None
+        if fitted is None:
+            for f, why, stage, exc_name in failures:
+                write_frame_failure(out, rec, f, why, stage=stage, exception=exc_name)
+                summary.failed.append((f, why))
+                manifest.set(f, "failed", reason=why, stage=stage, finished=_now())
+            manifest.write()
+            bar.write(f"failed window {s}:{e}: {failures[0][1]}", file=sys.stderr)
             memory = {}
+            bar.update(ke - ks)
             continue
-        init = None
-        if init_results is not None:
-            init = [_read_params(model, init_results, rec, f) for f in names[s:e]]
-        seed = seed_window(model, data, config, init, previous)
-        tracked = tracked_seeds(model, data, config, init, pinned, None if backward is None else backward[s:e])
-        params, report = fit_window_candidates(model, data, seed, config, pinned, shape, tracked)
-        if shape is None:
-            shape = params[0].shape.copy()
+        params, report, loaded, shape = fitted
         seconds = (time.perf_counter() - t0) / max(ke - ks, 1)
         for i in range(ks, ke):
-            _, why = loaded[i - s]
-            write_frame_result(out, rec, names[i], _to_result(model, params[i - s], report, (s, e), why, seconds),
-                               overwrite=True)
-            summary.fitted.append(names[i])
+            frame, (data_i, why) = names[i], loaded[i - s]
+            result = _to_result(model, params[i - s], report, (s, e), why, seconds)
+            problems = []
+            if limits is not None:
+                check_data = data_i if data_i is not None else FrameData(
+                    keypoints=np.zeros((25, 3)), camera=camera, scene=scene if config.frame.uses_scene else None)
+                try:
+                    problems = plausibility_problems(model, params[i - s], result, check_data, limits)
+                except Exception as exc:
+                    problems = [f"plausibility check raised {type(exc).__name__}: {exc}"]
+            if problems:
+                why_bad = f"{dataset.keypoints_path(rec, frame)}: implausible result: {'; '.join(problems)}"
+                write_frame_failure(out, rec, frame, why_bad, stage="check", exception=ImplausibleResult.__name__)
+                summary.failed.append((frame, why_bad))
+                manifest.set(frame, "failed", reason=why_bad, stage="check", finished=_now())
+                continue
+            write_frame_result(out, rec, frame, result, overwrite=True)
+            summary.fitted.append(frame)
             summary.times.append(seconds)
+            if not report.success:
+                summary.unsuccessful.append(frame)
+            manifest.set(frame, "done" if report.success else "unsuccessful", seconds=round(seconds, 3),
+                         finished=_now(), **({"bridged": why} if why else {}))
             if why:
-                summary.bridged.append((names[i], why))
+                summary.bridged.append((frame, why))
+        manifest.write()
         summary.windows.append((s, e))
         memory = {i: params[i - s] for i in range(s, e)}
         if on_window is not None:
@@ -210,4 +276,36 @@ def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, con
         bar.update(ke - ks)
         bar.set_postfix(s_per_frame=f"{seconds:.2f}", ok=f"{report.success}")
     bar.close()
-    return summary
+
+
+def _fit_window(dataset, rec, model, config, out, names, window, k, camera, scene, backward, init_results,
+                memory, shape):
+    """Fit one window (nothing written): (params per window frame, report, loaded, shape), or
+    (None, None, loaded, shape) when no frame of the window has a detection."""
+    s, e, ks, ke = window
+    loaded = [_load(dataset, rec, f, camera, scene, config) for f in names[s:e]]
+    data: list[FrameData | None] = [d for d, _ in loaded]
+    previous: dict[int, BodyParams] = {}
+    for i in range(s, e):  # frames earlier windows output (on disk) or computed (memory)
+        p = None
+        if i < ks:
+            p = memory.get(i) if i in memory else _read_params(model, out, rec, names[i])
+        elif i in memory:
+            p = memory[i]
+        if p is not None:
+            previous[i - s] = p
+    if k > 0 and shape is None:
+        shape = next((p.shape.copy() for i, p in sorted(previous.items()) if i < ks - s), None)
+    n_pin = ks - s if config.pinned is None else min(config.pinned, ks - s)
+    pinned = {i: previous[i] for i in range(n_pin) if i in previous}
+    if all(d is None for d in data):
+        return None, None, loaded, shape
+    init = None
+    if init_results is not None:
+        init = [_read_params(model, init_results, rec, f) for f in names[s:e]]
+    seed = seed_window(model, data, config, init, previous)
+    tracked = tracked_seeds(model, data, config, init, pinned, None if backward is None else backward[s:e])
+    params, report = fit_window_candidates(model, data, seed, config, pinned, shape, tracked)
+    if shape is None:
+        shape = params[0].shape.copy()
+    return params, report, loaded, shape

@@ -27,6 +27,12 @@ from prox_drake.io.keypoints import (
 )
 from prox_drake.io.results import (
     FrameResult,
+    check_frame_name,
+    frame_status,
+    needs_fit,
+    read_frame_failure,
+    recover_frames,
+    write_frame_failure,
     read_frame_result,
     read_prox_pkl,
     result_done,
@@ -43,5 +49,6 @@ __all__ = [
     "read_color", "read_depth", "read_mask", "write_color", "write_depth_png", "write_mask_png",
     "Keypoints2D", "read_openpose_json", "read_openpose_people", "select_person", "write_openpose_json",
     "FrameResult", "read_frame_result", "read_prox_pkl", "result_done", "result_frames",
-    "write_frame_result", "write_run_config",
+    "write_frame_result", "write_run_config", "check_frame_name", "frame_status", "needs_fit",
+    "read_frame_failure", "recover_frames", "write_frame_failure",
 ]

@@ -32,6 +32,7 @@ from prox_drake.io import depth as depth_mod
 from prox_drake.io import images
 from prox_drake.io.calibration import CameraCalibration, read_calibration, read_cam2world
 from prox_drake.io.keypoints import Keypoints2D, read_openpose_json
+from prox_drake.io.results import check_frame_name
 
 KEYPOINT_SUFFIX = "_keypoints.json"
 DEFAULT_IMAGE_SIZE = (1920, 1080)
@@ -120,11 +121,11 @@ class ProxDataset:
         kp_dir = self.root / "keypoints" / rec
         names = sorted(p.name[: -len(KEYPOINT_SUFFIX)] for p in kp_dir.glob(f"*{KEYPOINT_SUFFIX}"))
         if names:
-            return names
+            return [check_frame_name(n, kp_dir / f"{n}{KEYPOINT_SUFFIX}") for n in names]
         color_dir = self.recording_dir(rec) / "Color"
         names = sorted(p.stem for p in color_dir.glob("*.jpg"))
         if names:
-            return names
+            return [check_frame_name(n, color_dir / f"{n}.jpg") for n in names]
         raise InputError(kp_dir, f"recording {rec!r} has no frames (no keypoints/{rec}/*{KEYPOINT_SUFFIX}, no recordings/{rec}/Color/*.jpg)")
 
     # -- camera ---------------------------------------------------------------------------

@@ -6,9 +6,24 @@
     <out>/<rec>/results/<frame>/000.npz         FrameResult (this module's format, no pickles)
     <out>/<rec>/results/<frame>/000.pkl         PROX-compatible SMPL-X parameters (optional)
     <out>/<rec>/meshes/<frame>/000.ply          body mesh, world frame W
+    <out>/<rec>/results/<frame>/000.failed.json a frame that failed (reason), instead of a result
+    <out>/<rec>/.staging/<frame>.000/           a result being written (see below)
 
-``000`` is the person id.  The npz is written *last*, so its existence means the frame is
-complete (every file is written atomically): :func:`result_done` relies on that.
+``000`` is the person id.  A frame's files live in two folders (PROX's layout), so no single
+rename can publish them together.  :func:`write_frame_result` therefore stages: every file is
+written (and fsynced) into ``.staging/<frame>.000/``, then a ``COMMIT`` file listing where each
+goes is written atomically -- the commit point -- and only then are the files renamed into
+place, the npz last, and the staging folder removed.  A writer killed before ``COMMIT`` leaves
+the old result untouched (the staging folder is discarded); one killed after it is rolled
+forward by :func:`recover_frames` (run at the start of every fit, under the output lock), so a
+frame is always either its old complete result or its new one, never a mix.  Until then the
+frame is in transition and :func:`result_done` says False.
+
+Failed frames (bad input, an exception in the fit, an implausible result: see
+``prox_drake.fit.checks``) get a small failure record (:func:`write_frame_failure`) and no
+npz, so nothing that looks like a finished result is ever written for them;
+:func:`frame_status` tells done / unsuccessful (a result whose solver did not succeed) /
+failed / todo apart, for resume and ``--retry-failed``.
 
 npz keys: ``vertices`` (V, 3), ``joints`` (J, 3), ``keypoints`` (25, 3) -- all world
 frame, metres; optional ``faces`` (F, 3); ``param_<name>`` for each fitted parameter;
@@ -21,8 +36,11 @@ from __future__ import annotations
 import dataclasses
 import enum
 import io
+import json
 import os
 import pickle
+import shutil
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -81,7 +99,22 @@ class FrameResult:
     prox_params: dict[str, np.ndarray] | None = None
 
 
+def check_frame_name(name: str, path: str | os.PathLike | None = None, what: str = "frame") -> str:
+    """``name`` if it is usable as one path component, else InputError naming ``path``.
+
+    Frame and recording names become folder names under ``<out>`` (and come from globbed file
+    names, e.g. ``.._keypoints.json``), so a separator, ``..``/``.`` or an empty name would write
+    outside the results folder or collide with it.
+    """
+    if (not isinstance(name, str) or not name or name in (".", "..") or "/" in name or "\\" in name
+            or "\0" in name):
+        raise InputError(path, f"invalid {what} name {name!r} (must be one non-empty path component, not '.' or '..')")
+    return name
+
+
 def frame_dir(out: str | os.PathLike, rec: str, frame: str) -> Path:
+    check_frame_name(rec, out, "recording")
+    check_frame_name(frame, Path(out) / rec, "frame")
     return Path(out) / rec / "results" / frame
 
 
@@ -94,20 +127,193 @@ def pkl_path(out: str | os.PathLike, rec: str, frame: str, person: int = 0) -> P
 
 
 def mesh_path(out: str | os.PathLike, rec: str, frame: str, person: int = 0) -> Path:
+    frame_dir(out, rec, frame)  # validates the names
     return Path(out) / rec / "meshes" / frame / f"{person:03d}.ply"
 
 
+def failure_path(out: str | os.PathLike, rec: str, frame: str, person: int = 0) -> Path:
+    return frame_dir(out, rec, frame) / f"{person:03d}.failed.json"
+
+
+STAGING = ".staging"
+COMMIT = "COMMIT"
+
+
+def staging_dir(out: str | os.PathLike, rec: str, frame: str, person: int = 0) -> Path:
+    """Where a frame's new files are written before they are committed (same filesystem)."""
+    frame_dir(out, rec, frame)
+    return Path(out) / rec / STAGING / f"{frame}.{person:03d}"
+
+
 def result_done(out: str | os.PathLike, rec: str, frame: str, person: int = 0) -> bool:
-    """True if the frame's npz exists (written last and atomically => the frame is complete)."""
-    return result_path(out, rec, frame, person).is_file()
+    """True if the frame has a complete result: its npz exists and no commit of it is pending
+    (a writer killed mid-commit leaves ``COMMIT`` until :func:`recover_frames` finishes it)."""
+    return (result_path(out, rec, frame, person).is_file()
+            and not (staging_dir(out, rec, frame, person) / COMMIT).exists())
 
 
 def result_frames(out: str | os.PathLike, rec: str, person: int = 0) -> list[str]:
-    """Sorted frames of ``rec`` that have a result npz."""
+    """Sorted frames of ``rec`` that have a complete result (see :func:`result_done`)."""
     folder = Path(out) / rec / "results"
     if not folder.is_dir():
         return []
-    return sorted(p.name for p in folder.iterdir() if (p / f"{person:03d}.npz").is_file())
+    names = []
+    for p in folder.iterdir():
+        if (p / f"{person:03d}.npz").is_file():
+            try:
+                if result_done(out, rec, p.name, person):
+                    names.append(p.name)
+            except InputError:  # a folder whose name no frame can have: not ours
+                continue
+    return sorted(names)
+
+
+def write_frame_failure(out: str | os.PathLike, rec: str, frame: str, reason: str, stage: str = "fit",
+                        person: int = 0, **fields: Any) -> Path:
+    """Record that a frame failed (``stage``: ``input``, ``fit`` or ``check``; ``reason``: one line).
+
+    Writes ``results/<frame>/000.failed.json`` atomically and nothing else: an older complete
+    result of the frame (``--overwrite``) is left as it was.  Returns the record's path.
+    """
+    path = failure_path(out, rec, frame, person)
+    record = {"recording": rec, "frame": frame, "stage": stage, "reason": str(reason),
+              "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **fields}
+    atomic_write_json(path, _jsonable(record))
+    return path
+
+
+def read_frame_failure(out: str | os.PathLike, rec: str, frame: str, person: int = 0) -> dict | None:
+    """The frame's failure record, or None if it has none (an unreadable one reads as a failure)."""
+    path = failure_path(out, rec, frame, person)
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text())
+        return data if isinstance(data, dict) else {"reason": f"{path}: not a JSON object"}
+    except (OSError, ValueError) as exc:
+        return {"reason": f"{path}: unreadable failure record ({exc})"}
+
+
+FRAME_STATUSES = ("done", "unsuccessful", "failed", "todo")
+
+
+def frame_status(out: str | os.PathLike, rec: str, frame: str, person: int = 0, check_success: bool = True) -> str:
+    """``done`` (complete result), ``unsuccessful`` (complete result whose ``meta_success`` is
+    False: the solver did not converge), ``failed`` (a failure record, no result) or ``todo``.
+
+    ``check_success=False`` skips opening the npz (``unsuccessful`` then reads as ``done``).
+    """
+    if result_done(out, rec, frame, person):
+        if check_success:
+            try:
+                with np.load(result_path(out, rec, frame, person), allow_pickle=False) as data:
+                    if "meta_success" in data.files and not bool(data["meta_success"]):
+                        return "unsuccessful"
+            except Exception:  # a broken npz is no finished result
+                return "failed"
+        return "done"
+    if failure_path(out, rec, frame, person).is_file():
+        return "failed"
+    return "todo"
+
+
+def needs_fit(out: str | os.PathLike, rec: str, frame: str, overwrite: bool = False, retry_failed: bool = False,
+              person: int = 0) -> bool:
+    """Whether a run should fit ``frame``: always with ``overwrite``; else when it has no result
+    and no failure record, or (``retry_failed``) when it failed or its result is unsuccessful."""
+    if overwrite:
+        return True
+    status = frame_status(out, rec, frame, person, check_success=retry_failed)
+    return status == "todo" or (retry_failed and status in ("failed", "unsuccessful"))
+
+
+def _apply_commit(stage: Path) -> None:
+    """Move a committed staging folder's files into place (idempotent: files already moved are
+    gone from the folder), delete what the commit replaces, then remove the folder."""
+    base = stage.parent.parent  # <out>/<rec>
+    plan = json.loads((stage / COMMIT).read_text())
+    for staged, dest in plan["moves"]:
+        src = stage / staged
+        if src.exists():
+            target = base / dest
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(src, target)
+    for dest in plan["deletes"]:
+        try:
+            os.unlink(base / dest)
+        except FileNotFoundError:
+            pass
+    os.unlink(stage / COMMIT)
+    shutil.rmtree(stage, ignore_errors=True)
+    try:  # the shared .staging folder, once empty (a concurrent writer recreates it: _make_stage)
+        stage.parent.rmdir()
+    except OSError:
+        pass
+
+
+def _make_stage(stage: Path) -> None:
+    for _ in range(3):  # another writer may remove the empty parent between our two mkdirs
+        try:
+            stage.parent.mkdir(parents=True, exist_ok=True)
+            stage.mkdir()
+            return
+        except FileNotFoundError:
+            continue
+    stage.mkdir(parents=True)
+
+
+def _recover_stage(stage: Path) -> str:
+    if (stage / COMMIT).is_file():
+        try:
+            _apply_commit(stage)
+            return "rolled_forward"
+        except (ValueError, KeyError, TypeError):  # COMMIT is written atomically; only a stranger's file gets here
+            pass
+    shutil.rmtree(stage, ignore_errors=True)
+    return "discarded"
+
+
+def _remove_tmp(folder: Path) -> int:
+    removed = 0
+    if folder.is_dir():
+        for tmp in folder.glob(".*.tmp"):
+            try:
+                tmp.unlink()
+                removed += 1
+            except FileNotFoundError:
+                pass
+    return removed
+
+
+def recover_frames(out: str | os.PathLike, rec: str, frames=None, person: int = 0) -> dict[str, int]:
+    """Finish or discard interrupted writes of ``rec`` (all frames, or only ``frames``).
+
+    A committed staging folder is rolled forward, an uncommitted one discarded (the old result
+    stays), and stale ``.*.tmp`` files of ``paths.atomic_open`` are removed from the frames'
+    result and mesh folders (and, for the whole recording, from ``<out>/<rec>``).  Only a writer
+    that was killed leaves any of these, so the caller must hold the output lock (or own the
+    frames, as a batch task does).  Returns counts: rolled_forward, discarded, tmp_removed.
+    """
+    counts = {"rolled_forward": 0, "discarded": 0, "tmp_removed": 0}
+    root = Path(out) / rec
+    staging = root / STAGING
+    if frames is None:
+        stages = sorted(staging.iterdir()) if staging.is_dir() else []
+        folders = [root] + [p for sub in ("results", "meshes") if (root / sub).is_dir() for p in (root / sub).iterdir()]
+    else:
+        stages = [staging_dir(out, rec, f, person) for f in frames]
+        folders = [q for f in frames for q in (frame_dir(out, rec, f), mesh_path(out, rec, f, person).parent)]
+    for stage in stages:
+        if stage.is_dir():
+            counts[_recover_stage(stage)] += 1
+    for folder in folders:
+        counts["tmp_removed"] += _remove_tmp(folder)
+    if frames is None and staging.is_dir():
+        try:
+            staging.rmdir()
+        except OSError:
+            pass
+    return counts
 
 
 def _check_meta_value(key: str, value: Any) -> np.ndarray:
@@ -159,19 +365,38 @@ def write_frame_result(
     for key, value in arrays.items():
         if value.dtype == object:
             raise TypeError(f"refusing to save object array {key!r}")
-    # Serialise everything in memory first, so bad data never leaves a half-updated frame;
-    # then each file is replaced atomically, the npz last (it marks the frame done).
+    # Serialise everything in memory first, so bad data never leaves a half-updated frame; then
+    # stage, commit, move into place (module docstring).
+    rel = lambda p: os.path.relpath(p, Path(out) / rec)  # noqa: E731  (COMMIT paths survive moving <out>)
     payloads = []
+    deletes = [rel(failure_path(out, rec, frame, person))]  # a done frame has no failure record
     if result.faces is not None:
         payloads.append((mesh_path(out, rec, frame, person), _ply_bytes(arrays["vertices"], arrays["faces"])))
+    else:
+        deletes.append(rel(mesh_path(out, rec, frame, person)))  # an old mesh would not match
     if result.prox_params:
         payloads.append((pkl_path(out, rec, frame, person), _prox_pkl_bytes(result.prox_params)))
+    else:
+        deletes.append(rel(pkl_path(out, rec, frame, person)))
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **arrays)
-    payloads.append((result_path(out, rec, frame, person), buffer.getvalue()))
-    for path, data in payloads:
-        with atomic_open(path, "wb") as handle:
-            handle.write(data)
+    payloads.append((result_path(out, rec, frame, person), buffer.getvalue()))  # last: moved last
+    stage = staging_dir(out, rec, frame, person)
+    if stage.exists():  # an interrupted earlier write of this frame
+        _recover_stage(stage)
+    _make_stage(stage)
+    try:
+        for path, data in payloads:
+            with open(stage / path.name, "wb") as handle:
+                handle.write(data)
+                handle.flush()
+                os.fsync(handle.fileno())
+        commit = {"moves": [[path.name, rel(path)] for path, _ in payloads], "deletes": deletes}
+        atomic_write_json(stage / COMMIT, commit)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)  # not committed: the old result stays as it was
+        raise
+    _apply_commit(stage)
     return True
 
 
