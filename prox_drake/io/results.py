@@ -244,6 +244,10 @@ def _apply_commit(stage: Path) -> None:
         except FileNotFoundError:
             pass
     os.unlink(stage / COMMIT)
+    _discard_stage(stage)
+
+
+def _discard_stage(stage: Path) -> None:
     shutil.rmtree(stage, ignore_errors=True)
     try:  # the shared .staging folder, once empty (a concurrent writer recreates it: _make_stage)
         stage.parent.rmdir()
@@ -269,7 +273,7 @@ def _recover_stage(stage: Path) -> str:
             return "rolled_forward"
         except (ValueError, KeyError, TypeError):  # COMMIT is written atomically; only a stranger's file gets here
             pass
-    shutil.rmtree(stage, ignore_errors=True)
+    _discard_stage(stage)
     return "discarded"
 
 
@@ -394,7 +398,7 @@ def write_frame_result(
         commit = {"moves": [[path.name, rel(path)] for path, _ in payloads], "deletes": deletes}
         atomic_write_json(stage / COMMIT, commit)
     except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)  # not committed: the old result stays as it was
+        _discard_stage(stage)  # not committed: the old result stays as it was
         raise
     _apply_commit(stage)
     return True
