@@ -58,7 +58,7 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[io.IOBase
 
 
 @contextlib.contextmanager
-def exclusive_lock(path: str | os.PathLike, what: str = "output folder") -> Iterator[None]:
+def exclusive_lock(path: str | os.PathLike, what: str = "folder") -> Iterator[None]:
     """Hold ``fcntl.flock`` on ``path`` (created if missing) for the ``with`` block, or raise
     ``LockedError`` at once if another process holds it (non-blocking: a second run on the same
     output refuses instead of waiting or fitting the same frames twice).
@@ -80,7 +80,7 @@ def exclusive_lock(path: str | os.PathLike, what: str = "output folder") -> Iter
             holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
         finally:
             os.close(fd)
-        raise LockedError(path.parent, f"{what} is in use by another run (pid {holder}, lock {path.name}); "
+        raise LockedError(path.parent, f"{what} in use by another run (pid {holder}, lock file {path.name}); "
                                        "wait for it to finish or choose another --out") from None
     try:
         os.ftruncate(fd, 0)

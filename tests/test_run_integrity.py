@@ -131,6 +131,11 @@ def test_checks_bounds():
     one = np.c_[np.full((25, 2), 500.0), np.ones(25)]
     assert "reprojection" in checks.check_fit(**{**ok, "detected": one})[0]
     assert checks.reprojection_error(uv, np.full(25, -1.0), det)[0] == np.inf  # behind the camera
+    # Detections and body 5,000 px off the image: consistent with each other, not in the picture.
+    off = {**ok, "uv": uv + 5000, "detected": np.c_[uv + 5003, np.ones(25)]}
+    assert checks.check_fit(**off) == ["the fitted body projects outside the image (0% of its 25 confident keypoints "
+                                       "inside, at least 50% needed)"]
+    assert checks.inside_image_fraction(uv, np.full(25, 3.0), np.ones(25, bool), (1920, 1080)) == 1.0
     low = det.copy()
     low[:, 2] = 0.1  # nothing confident: no reprojection verdict
     assert checks.check_fit(**{**ok, "detected": low}) == []
@@ -397,7 +402,7 @@ def _run_killed_at(k: int, fn) -> int:
             pytest.fail(f"child killed at step {k} hung")
         time.sleep(0.01)
     code = os.waitstatus_to_exitcode(status)
-    assert code in (0, 137), f"child failed (exit {code}) at step {k}"
+    assert code in (0, 134, 137), f"child failed (exit {code}) at step {k}"
     if code == 0:
         n = int(counter.read_text())
         counter.unlink()
@@ -470,12 +475,40 @@ def test_stale_temporaries_removed_at_start(ds, tmp_path, monkeypatch, model):
     uncommitted.mkdir(parents=True)
     (uncommitted / "000.npz").write_bytes(b"partial")
     counts = recover_frames(out, ds.rec)
-    assert counts == {"rolled_forward": 0, "discarded": 1, "tmp_removed": 3}
+    assert counts == {"rolled_forward": 0, "discarded": 1, "tmp_removed": 3, "crashed": 0}
     for p in stale:
         p.write_bytes(b"partial")
     summary = fit_recording(ds.ds, ds.rec, model, run_mod.FitConfig(mode="rgb"), out, progress=False)
     assert summary.recovered["tmp_removed"] == 3 and not list(out.rglob("*.tmp"))
     assert sorted(p.name for p in frame_dir(out, ds.rec, f0).iterdir()) == ["000.npz"]
+
+
+def test_a_frame_that_kills_the_process_twice_is_failed_then_skipped(ds, tmp_path, monkeypatch, model):
+    """A crash Python cannot catch (a Drake assertion aborts; the OOM killer) would stop every
+    rerun at the same frame: after two deaths on it the frame is failed and the run goes on."""
+    out = tmp_path / "out"
+    cfg = run_mod.FitConfig(mode="rgb")
+    bad = ds.frames[1]
+    safe = fake_fit(model, ds)
+
+    def aborting(model_, data, config=None):
+        if bad in data.name:
+            os._exit(134)  # as abort() after "Failure at ... condition ... failed"
+        return safe(model_, data, config)
+
+    monkeypatch.setattr(run_mod, "fit_frame", aborting)
+    run_all = lambda: fit_recording(ds.ds, ds.rec, model, cfg, out, progress=False)  # noqa: E731
+    assert _run_killed_at(0, run_all) == -1  # died at the bad frame
+    assert result_done(out, ds.rec, ds.frames[0]) and frame_status(out, ds.rec, bad) == "todo"  # one death: retried
+    assert _run_killed_at(0, run_all) == -1  # died again
+    summary = run_all()
+    assert [f for f, _ in summary.failed_before] == [bad] and "died 2 times" in summary.failed_before[0][1]
+    assert summary.recovered["crashed"] == 1 and read_frame_failure(out, ds.rec, bad)["stage"] == "crash"
+    assert sorted(summary.fitted) == sorted(ds.frames[2:])
+    monkeypatch.setattr(run_mod, "fit_frame", safe)  # fixed: --retry-failed fits it
+    retry = fit_recording(ds.ds, ds.rec, model, cfg, out, progress=False, retry_failed=True)
+    assert retry.fitted == [bad] and retry.all_done
+    assert sorted(p.name for p in frame_dir(out, ds.rec, bad).iterdir()) == ["000.npz"]
 
 
 # ------------------------------------------------------------------ sequences

@@ -30,7 +30,14 @@ from pathlib import Path
 import numpy as np
 
 from prox_drake.batch.tasks import BatchSpec, Task
-from prox_drake.io.results import frame_status, read_frame_failure, recover_frames, write_frame_failure
+from prox_drake.io.results import (
+    begin_attempt,
+    end_attempt,
+    frame_status,
+    read_frame_failure,
+    recover_frames,
+    write_frame_failure,
+)
 
 MAX_CACHED_SCENES = 4
 
@@ -155,6 +162,7 @@ def run_task(spec: BatchSpec, task: Task, scene_payload: ScenePayload | None = N
         for frame, status in todo:
             t0 = time.perf_counter()
             stage = "input"
+            begin_attempt(spec.out, rec, frame)  # a crash that kills the worker is counted (io.results)
             try:  # everything but writing: a failure here is this frame's, never the task's
                 data = frame_data(ds, rec, frame, camera, bundle, config)
                 stage = "fit"
@@ -164,6 +172,9 @@ def run_task(spec: BatchSpec, task: Task, scene_payload: ScenePayload | None = N
                 problems = plausibility_problems(model, fit.params, result, data)
                 if problems:
                     raise ImplausibleResult("; ".join(problems))
+            except (KeyboardInterrupt, SystemExit):
+                end_attempt(spec.out, rec, frame)
+                raise
             except Exception as exc:
                 path = ds.keypoints_path(rec, frame)
                 why = failure_reason(exc, path) if stage != "check" else f"{path}: implausible result: {exc}"

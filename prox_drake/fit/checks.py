@@ -23,7 +23,10 @@ Bounds (``PlausibilityLimits``) and why:
   weights) at most 5 % of the image diagonal (about 110 px at 1920x1080; good fits are at
   10-20 px) and at most 30 % of the detected person's own size (the diagonal of the confident
   keypoints' bounding box), so a detection collapsed onto a few pixels cannot be "explained" by
-  a body whose image is as small.
+  a body whose image is as small;
+* at least half of those keypoints of the fitted body project inside the image (enlarged by 10 %
+  of its size on each side): a body consistent with detections far outside the frame (shifted
+  5,000 px) is not the person in the image.
 """
 
 from __future__ import annotations
@@ -44,6 +47,8 @@ class PlausibilityLimits:
     min_confidence: float = 0.2
     max_reprojection_image: float = 0.05  # fraction of the image diagonal
     max_reprojection_person: float = 0.30  # fraction of the detected keypoints' bbox diagonal
+    image_margin: float = 0.10  # fraction of the image size around it still counted as inside
+    min_inside_fraction: float = 0.5  # of the used keypoints
 
 
 def nonfinite(arrays: dict[str, np.ndarray]) -> list[str]:
@@ -106,6 +111,21 @@ def reprojection_error(uv: np.ndarray, depth: np.ndarray, detected: np.ndarray, 
     return float(err.mean()), float(np.linalg.norm(xy.max(0) - xy.min(0))), n
 
 
+def inside_image_fraction(uv: np.ndarray, depth: np.ndarray, used: np.ndarray, image_size: tuple[int, int],
+                          margin: float = 0.1) -> float:
+    """Fraction of the ``used`` (25,) bool keypoints whose projection ``uv`` (25, 2) px lies in
+    front of the camera (``depth`` (25,) m > 0) and inside the image enlarged by ``margin`` times
+    its (width, height) on every side; 1.0 when none is used."""
+    used = np.asarray(used, bool)
+    if not used.any():
+        return 1.0
+    w, h = image_size
+    u, v = np.asarray(uv, float)[used].T
+    ok = ((np.asarray(depth)[used] > 0) & (u >= -margin * w) & (u <= (1 + margin) * w)
+          & (v >= -margin * h) & (v <= (1 + margin) * h))
+    return float(ok.mean())
+
+
 def check_fit(*, arrays: dict[str, np.ndarray], rest_vertices: np.ndarray, body_up: np.ndarray, R_WB: np.ndarray,
               uv: np.ndarray, depth: np.ndarray, detected: np.ndarray, image_size: tuple[int, int],
               weights: np.ndarray | None = None, scene_box: tuple[np.ndarray, np.ndarray] | None = None,
@@ -136,6 +156,13 @@ def check_fit(*, arrays: dict[str, np.ndarray], rest_vertices: np.ndarray, body_
         if excess > limits.scene_margin:
             problems.append(f"body {excess:.2f} m outside the scene's bounding box (limit {limits.scene_margin} m)")
     err, person, n = reprojection_error(uv, depth, detected, weights, limits.min_confidence)
+    used = np.asarray(detected)[:, 2] >= limits.min_confidence
+    if weights is not None:
+        used &= np.asarray(weights) > 0
+    inside = inside_image_fraction(uv, depth, used, image_size, limits.image_margin)
+    if inside < limits.min_inside_fraction:
+        problems.append(f"the fitted body projects outside the image ({inside:.0%} of its {n} confident keypoints "
+                        f"inside, at least {limits.min_inside_fraction:.0%} needed)")
     if n:
         diag = float(np.hypot(*image_size))
         bound = min(limits.max_reprojection_image * diag, limits.max_reprojection_person * person)

@@ -37,7 +37,14 @@ from prox_drake.fit.config import FitConfig
 from prox_drake.fit.frame import FrameData, FrameFit, fit_frame, scene_box
 from prox_drake.fit.terms import prox_joint_weights
 from prox_drake.io import FrameResult, ProxDataset, write_frame_result, write_run_config
-from prox_drake.io.results import frame_status, read_frame_failure, recover_frames, write_frame_failure
+from prox_drake.io.results import (
+    begin_attempt,
+    end_attempt,
+    frame_status,
+    read_frame_failure,
+    recover_frames,
+    write_frame_failure,
+)
 from prox_drake.paths import atomic_write_json, exclusive_lock
 from prox_drake.rotations import rodrigues
 
@@ -123,7 +130,7 @@ def _now() -> str:
 
 def recording_lock(out: str | Path, rec: str):
     """The exclusive lock of ``<out>/<rec>`` (a context manager; ``LockedError`` if held)."""
-    return exclusive_lock(Path(out) / rec / LOCK_NAME, f"results folder {Path(out) / rec}")
+    return exclusive_lock(Path(out) / rec / LOCK_NAME, "results folder")
 
 
 def plausibility_problems(model: BodyModel, params, result: FrameResult, data: FrameData,
@@ -256,14 +263,33 @@ def fit_recording(dataset: ProxDataset, rec: str, model: BodyModel, config: FitC
     return summary
 
 
+def recording_inputs(dataset: ProxDataset, rec: str, config: FitConfig, progress: bool = True):
+    """(camera, scene or None) of a recording: what all its frames share.
+
+    Raises:
+        InputError: naming the recording and the problem, whatever the reader raised (a
+        parser's RecursionError, a numpy error on a broken file): these inputs are shared by
+        every frame, so the run stops with one line instead of failing each frame alike.
+    """
+    try:
+        scene_name = dataset.scene_of(rec)
+        camera = dataset.camera(scene_name)
+        scene = load_scene_for(dataset, scene_name, progress) if config.uses_scene else None
+    except InputError:
+        raise
+    except Exception as exc:
+        raise InputError(dataset.root, f"recording {rec}: cannot read its camera or scene: "
+                                       f"{type(exc).__name__}: {exc}") from None
+    return camera, scene
+
+
 def _fit_frames(dataset, rec, model, config, out, todo, summary, manifest, limits, progress, tqdm) -> None:
-    scene_name = dataset.scene_of(rec)
-    camera = dataset.camera(scene_name)
-    scene = load_scene_for(dataset, scene_name, progress) if config.uses_scene else None
+    camera, scene = recording_inputs(dataset, rec, config, progress)
     bar = tqdm(todo, desc=rec, unit="frame", disable=not progress, file=sys.stderr)
     for frame in bar:
         t0 = time.perf_counter()
         stage = "input"
+        begin_attempt(out, rec, frame)  # a crash that kills the process is counted (io.results)
         try:  # everything but writing: a failure here is this frame's, never the run's
             data = frame_data(dataset, rec, frame, camera, scene, config)
             stage = "fit"
@@ -273,6 +299,9 @@ def _fit_frames(dataset, rec, model, config, out, todo, summary, manifest, limit
             problems = plausibility_problems(model, fit.params, result, data, limits) if limits else []
             if problems:
                 raise ImplausibleResult("; ".join(problems))
+        except (KeyboardInterrupt, SystemExit):
+            end_attempt(out, rec, frame)  # the user stopped the run: not the frame's fault
+            raise
         except Exception as exc:
             why = failure_reason(exc, dataset.keypoints_path(rec, frame)) if stage != "check" else \
                 f"{dataset.keypoints_path(rec, frame)}: implausible result: {exc}"

@@ -42,8 +42,8 @@ from prox_drake.fit.run import (
     _now,
     failure_reason,
     frame_data,
-    load_scene_for,
     plausibility_problems,
+    recording_inputs,
     recording_lock,
     select_frames,
 )
@@ -56,7 +56,14 @@ from prox_drake.fit.sequence import (
     window_plan,
 )
 from prox_drake.io import FrameResult, ProxDataset, read_frame_result, write_frame_result, write_run_config
-from prox_drake.io.results import frame_status, read_frame_failure, recover_frames, write_frame_failure
+from prox_drake.io.results import (
+    begin_attempt,
+    end_attempt,
+    frame_status,
+    read_frame_failure,
+    recover_frames,
+    write_frame_failure,
+)
 
 
 @dataclass
@@ -198,9 +205,7 @@ def _fit_sequence(dataset, rec, model, config, out, names, overwrite, progress, 
     manifest.write()
     if not todo:
         return
-    scene_name = dataset.scene_of(rec)
-    camera = dataset.camera(scene_name)
-    scene = load_scene_for(dataset, scene_name, progress) if config.frame.uses_scene else None
+    camera, scene = recording_inputs(dataset, rec, config.frame, progress)
     backward = None
     if init_results is not None and "backward" in config.track_candidates:
         try:  # a seed only: if it cannot be computed the windows go on without it
@@ -218,9 +223,15 @@ def _fit_sequence(dataset, rec, model, config, out, names, overwrite, progress, 
             memory = {}
             continue
         t0 = time.perf_counter()
+        for f in names[ks:ke]:  # a crash that kills the process is counted (io.results)
+            begin_attempt(out, rec, f)
         try:  # everything but writing: a failure here fails this window's frames, never the run
             fitted = _fit_window(dataset, rec, model, config, out, names, (s, e, ks, ke), k, camera, scene, backward,
                                  init_results, memory, shape)
+        except (KeyboardInterrupt, SystemExit):
+            for f in names[ks:ke]:
+                end_attempt(out, rec, f)
+            raise
         except Exception as exc:
             fitted = None
             why = f"window {s}:{e} ({names[s]} .. {names[e - 1]}): {failure_reason(exc, None)}"

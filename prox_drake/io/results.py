@@ -7,6 +7,7 @@
     <out>/<rec>/results/<frame>/000.pkl         PROX-compatible SMPL-X parameters (optional)
     <out>/<rec>/meshes/<frame>/000.ply          body mesh, world frame W
     <out>/<rec>/results/<frame>/000.failed.json a frame that failed (reason), instead of a result
+    <out>/<rec>/results/<frame>/000.attempts    fits of the frame begun and not finished (a count)
     <out>/<rec>/.staging/<frame>.000/           a result being written (see below)
 
 ``000`` is the person id.  A frame's files live in two folders (PROX's layout), so no single
@@ -24,6 +25,13 @@ Failed frames (bad input, an exception in the fit, an implausible result: see
 npz, so nothing that looks like a finished result is ever written for them;
 :func:`frame_status` tells done / unsuccessful (a result whose solver did not succeed) /
 failed / todo apart, for resume and ``--retry-failed``.
+
+A crash in native code (a failed Drake assertion aborts the process) or the OOM killer cannot
+be caught, and would stop every rerun at the same frame.  So a fit first counts itself in
+``000.attempts`` (:func:`begin_attempt`); a result or a failure record removes the count, and
+:func:`recover_frames` turns a frame whose process died ``MAX_ATTEMPTS`` (2) times in a row into
+a failed frame, so the run goes on past it (``--retry-failed`` tries it again).  One death is
+retried: a run killed once by its user resumes normally.
 
 npz keys: ``vertices`` (V, 3), ``joints`` (J, 3), ``keypoints`` (25, 3) -- all world
 frame, metres; optional ``faces`` (F, 3); ``param_<name>`` for each fitted parameter;
@@ -48,7 +56,7 @@ from typing import Any
 import numpy as np
 
 from prox_drake.errors import InputError
-from prox_drake.paths import atomic_open, atomic_write_json
+from prox_drake.paths import atomic_open, atomic_write_json, atomic_write_text
 
 # Keys of PROX's per-frame pkl (prox/fit_single_frame.py), each (1, n) or (1, 3, 3) float32.
 PROX_PKL_KEYS = (
@@ -137,6 +145,34 @@ def failure_path(out: str | os.PathLike, rec: str, frame: str, person: int = 0) 
 
 STAGING = ".staging"
 COMMIT = "COMMIT"
+MAX_ATTEMPTS = 2
+
+
+def attempt_path(out: str | os.PathLike, rec: str, frame: str, person: int = 0) -> Path:
+    return frame_dir(out, rec, frame) / f"{person:03d}.attempts"
+
+
+def _attempts(path: Path) -> int:
+    try:
+        return int(path.read_text().strip() or 0)
+    except (OSError, ValueError):
+        return 0
+
+
+def begin_attempt(out: str | os.PathLike, rec: str, frame: str, person: int = 0) -> int:
+    """Count a fit of the frame that begins now (atomically); returns the count, this one included."""
+    path = attempt_path(out, rec, frame, person)
+    n = _attempts(path) + 1
+    atomic_write_text(path, f"{n}\n")
+    return n
+
+
+def end_attempt(out: str | os.PathLike, rec: str, frame: str, person: int = 0) -> None:
+    """Forget the frame's attempt count (its fit ended without a crash, e.g. on Ctrl-C)."""
+    try:
+        os.unlink(attempt_path(out, rec, frame, person))
+    except FileNotFoundError:
+        pass
 
 
 def staging_dir(out: str | os.PathLike, rec: str, frame: str, person: int = 0) -> Path:
@@ -179,6 +215,7 @@ def write_frame_failure(out: str | os.PathLike, rec: str, frame: str, reason: st
     record = {"recording": rec, "frame": frame, "stage": stage, "reason": str(reason),
               "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), **fields}
     atomic_write_json(path, _jsonable(record))
+    end_attempt(out, rec, frame, person)
     return path
 
 
@@ -296,9 +333,11 @@ def recover_frames(out: str | os.PathLike, rec: str, frames=None, person: int = 
     stays), and stale ``.*.tmp`` files of ``paths.atomic_open`` are removed from the frames'
     result and mesh folders (and, for the whole recording, from ``<out>/<rec>``).  Only a writer
     that was killed leaves any of these, so the caller must hold the output lock (or own the
-    frames, as a batch task does).  Returns counts: rolled_forward, discarded, tmp_removed.
+    frames, as a batch task does).  A frame whose fitting process died ``MAX_ATTEMPTS`` times (``000.attempts``) gets a
+    failure record (stage ``crash``); a done frame's leftover count is removed.  Returns counts:
+    rolled_forward, discarded, tmp_removed, crashed.
     """
-    counts = {"rolled_forward": 0, "discarded": 0, "tmp_removed": 0}
+    counts = {"rolled_forward": 0, "discarded": 0, "tmp_removed": 0, "crashed": 0}
     root = Path(out) / rec
     staging = root / STAGING
     if frames is None:
@@ -312,6 +351,25 @@ def recover_frames(out: str | os.PathLike, rec: str, frames=None, person: int = 
             counts[_recover_stage(stage)] += 1
     for folder in folders:
         counts["tmp_removed"] += _remove_tmp(folder)
+    marker = f"{person:03d}.attempts"
+    if frames is None:
+        results = root / "results"
+        marked = [p.parent.name for p in results.glob(f"*/{marker}")] if results.is_dir() else []
+    else:
+        marked = [f for f in frames if attempt_path(out, rec, f, person).is_file()]
+    for frame in marked:
+        try:
+            path = attempt_path(out, rec, frame, person)
+        except InputError:
+            continue
+        n = _attempts(path)
+        if result_done(out, rec, frame, person):
+            end_attempt(out, rec, frame, person)
+        elif n >= MAX_ATTEMPTS:
+            write_frame_failure(out, rec, frame, f"{path}: the fitting process died {n} times while fitting this "
+                                f"frame (a crash in native code, out of memory, or killed); --retry-failed tries again",
+                                stage="crash", person=person, attempts=n)
+            counts["crashed"] += 1
     if frames is None and staging.is_dir():
         try:
             staging.rmdir()
@@ -373,7 +431,8 @@ def write_frame_result(
     # stage, commit, move into place (module docstring).
     rel = lambda p: os.path.relpath(p, Path(out) / rec)  # noqa: E731  (COMMIT paths survive moving <out>)
     payloads = []
-    deletes = [rel(failure_path(out, rec, frame, person))]  # a done frame has no failure record
+    # A done frame has no failure record and no pending attempt.
+    deletes = [rel(failure_path(out, rec, frame, person)), rel(attempt_path(out, rec, frame, person))]
     if result.faces is not None:
         payloads.append((mesh_path(out, rec, frame, person), _ply_bytes(arrays["vertices"], arrays["faces"])))
     else:
