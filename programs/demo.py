@@ -38,6 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=5)
     parser.add_argument("--solver", default="gn", help="fit solver (default gn)")
     args = parser.parse_args(argv)
+    if args.frames < 1:
+        parser.error("--frames must be >= 1")
     return run_main(lambda: _run(args))
 
 

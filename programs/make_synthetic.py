@@ -52,6 +52,8 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="scenes generated in parallel processes (same output)")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
+    if args.frames < 0 or args.sequence_frames < 1 or args.workers < 1:
+        ap.error("--frames must be >= 0, --sequence-frames and --workers >= 1")
     given = {a.lstrip("-").replace("-", "_") for a in (argv if argv is not None else sys.argv[1:]) if a.startswith("--")}
     noise = NoiseConfig(sigma_px=args.keypoint_sigma)
     if args.quick:

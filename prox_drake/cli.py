@@ -31,8 +31,9 @@ def error_line(exc: BaseException) -> str:
         what = os.strerror(exc.errno) if exc.errno else (str(exc) or type(exc).__name__)
         if exc.errno == errno.ENOSPC:
             what += " (disk full: results written so far are complete; free space and rerun to continue)"
-        paths = [p for p in (exc.filename, exc.filename2) if p is not None]
-        line = f"{' -> '.join(map(str, paths))}: {what}" if paths else (str(exc) or what)
+        # A rename's source is our temporary file: name only the destination the user gave.
+        path = exc.filename2 if exc.filename2 is not None else exc.filename
+        line = f"{path}: {what}" if path is not None else (str(exc) or what)
     else:
         line = str(exc) or type(exc).__name__
     return " ".join(line.split())  # one line, whatever the message held

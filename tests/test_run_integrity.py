@@ -256,6 +256,30 @@ def test_any_exception_fails_its_frame_then_retry_failed(ds, tmp_path, capsys, m
     assert {r["status"] for r in manifest["frames"].values()} == {"done"} and len(manifest["runs"]) == 3
 
 
+def test_drake_assertion_fails_the_frame_but_ctrl_c_stops_the_run(ds, tmp_path, monkeypatch, model):
+    """pydrake turns a failed DRAKE_DEMAND into SystemExit("Failure at ..."): the frame's failure.
+    KeyboardInterrupt stops the run, leaving no attempt count behind."""
+    out = tmp_path / "out"
+    safe = fake_fit(model, ds)
+    f0, f1, f2 = ds.frames[:3]
+
+    def demand(model_, data, config=None):
+        if f1 in data.name:
+            raise SystemExit("Failure at constraint.h:72 in Constraint(): condition '!lower_bound_.isNaN()' failed.")
+        if f2 in data.name:
+            raise KeyboardInterrupt
+        return safe(model_, data, config)
+
+    monkeypatch.setattr(run_mod, "fit_frame", demand)
+    with pytest.raises(KeyboardInterrupt):
+        fit_recording(ds.ds, ds.rec, model, run_mod.FitConfig(mode="rgb"), out, progress=False)
+    assert result_done(out, ds.rec, f0) and frame_status(out, ds.rec, f2) == "todo"
+    assert "SystemExit: Failure at constraint.h:72" in read_frame_failure(out, ds.rec, f1)["reason"]
+    assert not list(out.rglob("*.attempts"))
+    manifest = json.loads((out / ds.rec / "run_manifest.json").read_text())
+    assert manifest["frames"][f2]["status"] == "pending" and manifest["runs"][-1]["finished"] is None
+
+
 def test_nonfinite_and_unsuccessful_results(ds, tmp_path, monkeypatch, model):
     out = tmp_path / "out"
     bad = ds.frames[0]

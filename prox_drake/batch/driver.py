@@ -192,7 +192,7 @@ def _run_locked(spec, tasks, executor, retries, progress, header, task_fn, out, 
                 if frame_errors:
                     summary.frames_failed += len(frame_errors)
                     error = (f"{len(frame_errors)} frame(s) failed: "
-                             + ", ".join(f"{f} ({why[:120]})" for f, why in list(frame_errors.items())[:3])
+                             + ", ".join(f"{f} ({why[:200]})" for f, why in list(frame_errors.items())[:3])
                              + (" ..." if len(frame_errors) > 3 else ""))
                     manifest.add(task, "failed", error=error, frame_errors=frame_errors,
                                  unsuccessful=rec.get("unsuccessful", []), **fields)

@@ -136,7 +136,14 @@ def run_task(spec: BatchSpec, task: Task, scene_payload: ScenePayload | None = N
     if task.kind != "frames":
         raise NotImplementedError(f"task kind {task.kind!r} has no runner yet (task {task.task_id})")
     from prox_drake.fit.frame import fit_frame
-    from prox_drake.fit.run import ImplausibleResult, failure_reason, frame_data, plausibility_problems, to_result
+    from prox_drake.fit.run import (
+        ImplausibleResult,
+        failure_reason,
+        frame_data,
+        frame_fault,
+        plausibility_problems,
+        to_result,
+    )
     from prox_drake.io import write_frame_result
 
     config = spec.config
@@ -172,10 +179,10 @@ def run_task(spec: BatchSpec, task: Task, scene_payload: ScenePayload | None = N
                 problems = plausibility_problems(model, fit.params, result, data)
                 if problems:
                     raise ImplausibleResult("; ".join(problems))
-            except (KeyboardInterrupt, SystemExit):
-                end_attempt(spec.out, rec, frame)
-                raise
-            except Exception as exc:
+            except BaseException as exc:
+                if not frame_fault(exc):
+                    end_attempt(spec.out, rec, frame)
+                    raise
                 path = ds.keypoints_path(rec, frame)
                 why = failure_reason(exc, path) if stage != "check" else f"{path}: implausible result: {exc}"
                 write_frame_failure(spec.out, rec, frame, why, stage=stage, exception=type(exc).__name__,

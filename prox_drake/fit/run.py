@@ -78,6 +78,18 @@ class RecordingSummary:
                 f"{len(self.failed)} failed{before}{med}")
 
 
+def frame_fault(exc: BaseException) -> bool:
+    """Whether ``exc`` is a frame's failure (the run goes on) rather than a stop of the run.
+
+    Every ``Exception`` is; so is pydrake's ``SystemExit("Failure at ... condition ... failed")``,
+    which a failed Drake assertion raises from inside a solve (NaN bounds from absurd input).
+    ``KeyboardInterrupt`` and ``sys.exit(status)`` are the user's or program's stop.
+    """
+    if isinstance(exc, Exception):
+        return True
+    return isinstance(exc, SystemExit) and isinstance(exc.code, str)
+
+
 def failure_reason(exc: BaseException, path: str | os.PathLike | None) -> str:
     """One line naming the frame's file and the problem (InputError messages already do)."""
     if isinstance(exc, InputError):
@@ -299,10 +311,10 @@ def _fit_frames(dataset, rec, model, config, out, todo, summary, manifest, limit
             problems = plausibility_problems(model, fit.params, result, data, limits) if limits else []
             if problems:
                 raise ImplausibleResult("; ".join(problems))
-        except (KeyboardInterrupt, SystemExit):
-            end_attempt(out, rec, frame)  # the user stopped the run: not the frame's fault
-            raise
-        except Exception as exc:
+        except BaseException as exc:
+            if not frame_fault(exc):
+                end_attempt(out, rec, frame)  # the user stopped the run: not the frame's fault
+                raise
             why = failure_reason(exc, dataset.keypoints_path(rec, frame)) if stage != "check" else \
                 f"{dataset.keypoints_path(rec, frame)}: implausible result: {exc}"
             write_frame_failure(out, rec, frame, why, stage=stage, exception=type(exc).__name__)

@@ -42,6 +42,7 @@ from prox_drake.fit.run import (
     _now,
     failure_reason,
     frame_data,
+    frame_fault,
     plausibility_problems,
     recording_inputs,
     recording_lock,
@@ -211,7 +212,9 @@ def _fit_sequence(dataset, rec, model, config, out, names, overwrite, progress, 
         try:  # a seed only: if it cannot be computed the windows go on without it
             backward = _track_backward(dataset, rec, names, todo[0][0], model, config, camera, scene, init_results,
                                        progress)
-        except Exception as exc:
+        except BaseException as exc:
+            if not frame_fault(exc):
+                raise
             print(f"warning: {rec}: backward tracking failed, windows use their other seeds: "
                   f"{failure_reason(exc, None)}", file=sys.stderr)
     memory: dict[int, BodyParams] = {}  # results of the last fitted window (also its unsaved overlap frames)
@@ -228,11 +231,11 @@ def _fit_sequence(dataset, rec, model, config, out, names, overwrite, progress, 
         try:  # everything but writing: a failure here fails this window's frames, never the run
             fitted = _fit_window(dataset, rec, model, config, out, names, (s, e, ks, ke), k, camera, scene, backward,
                                  init_results, memory, shape)
-        except (KeyboardInterrupt, SystemExit):
-            for f in names[ks:ke]:
-                end_attempt(out, rec, f)
-            raise
-        except Exception as exc:
+        except BaseException as exc:
+            if not frame_fault(exc):
+                for f in names[ks:ke]:
+                    end_attempt(out, rec, f)
+                raise
             fitted = None
             why = f"window {s}:{e} ({names[s]} .. {names[e - 1]}): {failure_reason(exc, None)}"
             failures = [(f, why, "fit", type(exc).__name__) for f in names[ks:ke]]
