@@ -66,7 +66,7 @@ def ds(base, tmp_path):
     shutil.copytree(base, root)
     d = ProxDataset(root)
     (rec,) = d.recordings()
-    return SimpleNamespace(ds=d, root=root, rec=rec, frames=d.frames(rec))
+    return SimpleNamespace(ds=d, root=root, rec=rec, frames=d.frames(rec), base=base)
 
 
 @pytest.fixture(scope="module")
@@ -612,6 +612,10 @@ def test_batch_chunk_keeps_good_frames_and_names_the_bad_one(ds, tmp_path):
     again = run_batch(spec, tasks, InlineExecutor(), progress=False)
     assert again.failed == [task.task_id] and again.frames_fitted == 0
     assert "earlier run" in json.loads((out / "batch_manifest.json").read_text())["tasks"][task.task_id]["error"]
+    shutil.copy(ProxDataset(ds.base).keypoints_path(ds.rec, bad), ds.ds.keypoints_path(ds.rec, bad))  # repaired
+    retry_spec = BatchSpec(dataset=str(ds.root), out=str(out), config=run_mod.FitConfig(mode="rgb"), retry_failed=True)
+    retried = run_batch(retry_spec, tasks, InlineExecutor(), progress=False)
+    assert retried.done == [task.task_id] and retried.frames_fitted == 1 and frame_status(out, ds.rec, bad) == "done"
 
 
 def test_fit_batch_exit_codes(ds, tmp_path, capsys):
@@ -632,3 +636,27 @@ def test_fit_batch_exit_codes(ds, tmp_path, capsys):
     code = main(["--dataset", str(ds.root), "--out", str(a_file), "--quiet"])
     err = capsys.readouterr().err
     assert code == 2 and "--out is not a folder" in err
+
+
+# ------------------------------------------------------------------ the other programs
+@pytest.mark.parametrize("program", ["fit", "fit_batch", "evaluate", "make_sdf", "make_synthetic", "demo"])
+def test_help_documents_the_exit_status(program, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        _program(program).main(["--help"])
+    assert exit_.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "Exit status: 0 all" in text and "1 some frames" in text and "2 bad usage or input" in text
+
+
+def test_os_errors_of_the_other_programs_are_one_line(ds, tmp_path, capsys):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    (tmp_path / "a_dir").mkdir()
+    mesh = ds.ds.scene_mesh_path(ds.ds.scene_of(ds.rec))
+    cases = [("evaluate", ["--dataset", ds.root, "--results", ds.root, "--json", tmp_path / "a_dir", "--no-scene"],
+              f"{tmp_path / 'a_dir'}: Is a directory"),
+             ("make_sdf", [mesh, "--dim", "8", "--out", a_file / "sdf", "--no-cache", "--quiet"], "Not a directory"),
+             ("make_synthetic", ["--out", a_file / "syn", "--quick", "--no-progress"], "Not a directory")]
+    for program, argv, text in cases:
+        code, _, err = _main(capsys, argv, program)
+        assert code == 2 and err.startswith("error:") and text in err and err.count("\n") == 1, (program, err)
