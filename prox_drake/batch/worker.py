@@ -184,7 +184,8 @@ def run_task(spec: BatchSpec, task: Task, scene_payload: ScenePayload | None = N
                     end_attempt(spec.out, rec, frame)
                     raise
                 path = ds.keypoints_path(rec, frame)
-                why = failure_reason(exc, path) if stage != "check" else f"{path}: implausible result: {exc}"
+                why = (f"{path}: implausible result: {exc}" if isinstance(exc, ImplausibleResult)
+                       else failure_reason(exc, path))
                 write_frame_failure(spec.out, rec, frame, why, stage=stage, exception=type(exc).__name__,
                                     worker=record["worker"])
                 record["frame_errors"][frame] = why

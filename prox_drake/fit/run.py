@@ -315,13 +315,14 @@ def _fit_frames(dataset, rec, model, config, out, todo, summary, manifest, limit
             if not frame_fault(exc):
                 end_attempt(out, rec, frame)  # the user stopped the run: not the frame's fault
                 raise
-            why = failure_reason(exc, dataset.keypoints_path(rec, frame)) if stage != "check" else \
-                f"{dataset.keypoints_path(rec, frame)}: implausible result: {exc}"
+            why = (f"{dataset.keypoints_path(rec, frame)}: implausible result: {exc}"
+                   if isinstance(exc, ImplausibleResult) else failure_reason(exc, dataset.keypoints_path(rec, frame)))
             write_frame_failure(out, rec, frame, why, stage=stage, exception=type(exc).__name__)
             summary.failed.append((frame, why))
             manifest.set(frame, "failed", reason=why, stage=stage, finished=_now())
             manifest.write()
-            bar.write(f"failed {frame}: {why}", file=sys.stderr)
+            if progress:  # else the caller reports summary.failed
+                bar.write(f"failed {frame}: {why}", file=sys.stderr)
             continue
         write_frame_result(out, rec, frame, result, overwrite=True)
         seconds = time.perf_counter() - t0

@@ -250,7 +250,8 @@ def _fit_sequence(dataset, rec, model, config, out, names, overwrite, progress, 
                 summary.failed.append((f, why))
                 manifest.set(f, "failed", reason=why, stage=stage, finished=_now())
             manifest.write()
-            bar.write(f"failed window {s}:{e}: {failures[0][1]}", file=sys.stderr)
+            if progress:
+                bar.write(f"failed window {s}:{e}: {failures[0][1]}", file=sys.stderr)
             memory = {}
             bar.update(ke - ks)
             continue
