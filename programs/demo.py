@@ -11,7 +11,10 @@ Everything goes to ``--out`` (default ``demo_out/``)::
 
     demo_out/dataset/                 the synthetic recording (PROX layout + ground_truth/)
     demo_out/results/<rec>/...        fits (PROX results layout)
-    demo_out/evaluation.json          metrics; the table is printed
+    demo_out/evaluation.json          metrics; the table is printed (the still recording's
+                                      frames are unrelated poses: no jitter or skating)
+    demo_out/plots/<rec>/*.png        per-frame error / penetration / contact, per-joint error,
+                                      cost per stage and per iteration
     demo_out/review.html              3D review: scene, bodies (fit blue, ground truth teal),
                                       camera, keypoint rays, timeline
     demo_out/overlays/*.png, overlay.mp4   the fit drawn over the camera images
@@ -26,6 +29,7 @@ import time
 from pathlib import Path
 
 from prox_drake.cli import EXIT_CODES_EPILOG, run_main
+from prox_drake.cli_config import parse_args, section
 from prox_drake.paths import atomic_write_json
 
 
@@ -36,17 +40,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("demo_out"), help="output folder (default: demo_out)")
     parser.add_argument("--frames", type=int, default=4, help="frames in the synthetic recording (default 4)")
     parser.add_argument("--seed", type=int, default=5)
-    parser.add_argument("--solver", default="gn", help="fit solver (default gn)")
-    args = parser.parse_args(argv)
+    parser.add_argument("--solver", default="gn", help="fit solver (default gn; --config FILE may hold a fit: section)")
+    return run_main(lambda: _run(parser, parse_args(parser, argv, sections={"fit": "prox_drake.fit.config:FitConfig"})))
+
+
+def _run(parser, args) -> int:  # args: with --config FILE
     if args.frames < 1:
         parser.error("--frames must be >= 1")
-    return run_main(lambda: _run(args))
-
-
-def _run(args) -> int:
     from prox_drake.body import load_body_model
     from prox_drake.eval.evaluation import evaluate, markdown_table
-    from prox_drake.fit.config import FitConfig, SolverConfig
+    from prox_drake.eval.plots import write_plots
+    from prox_drake.fit.config import FitConfig
     from prox_drake.fit.run import fit_recording
     from prox_drake.io import ProxDataset
     from prox_drake.synth.generate import SynthConfig, generate
@@ -75,17 +79,18 @@ def _run(args) -> int:
 
     t0 = time.perf_counter()
     model = load_body_model("anny")
-    config = FitConfig(mode="prox", solver=SolverConfig(name=args.solver))
+    config = section(args, "fit", FitConfig, {"solver.name": "solver"})  # prox mode unless the file's fit: says
     results = out / "results"
     summary = fit_recording(dataset, rec, model, config, results, overwrite=True, progress=False)
-    step(f"fit (prox, {args.solver}): {summary.line()}", t0)
+    step(f"fit ({config.mode}, {config.solver.name}): {summary.line()}", t0)
     for frame, why in summary.failed:
         print(f"  failed {frame}: {why}")
 
     t0 = time.perf_counter()
-    report = evaluate(ds_dir, {f"prox-{args.solver}": results})
+    report = evaluate(ds_dir, {f"{config.mode}-{config.solver.name}": results})
     atomic_write_json(out / "evaluation.json", report)
-    step(f"evaluation -> {out / 'evaluation.json'}", t0)
+    figures = write_plots(report, out / "plots")
+    step(f"evaluation -> {out / 'evaluation.json'}; {len(figures)} figures -> {out / 'plots'}", t0)
     print(markdown_table(report))
 
     t0 = time.perf_counter()

@@ -17,7 +17,14 @@ configuration in OUT/<recording>/config.json; frames already written are skipped
 reported with its reason, gets OUT/<recording>/results/<frame>/000.failed.json instead of a
 result, and the run goes on; reruns skip it unless --retry-failed.  Per-frame status:
 OUT/<recording>/run_manifest.json.  One run per output recording folder at a time (a second
-one is refused).
+one is refused).  A rerun into a folder whose results were fitted with a different
+configuration is refused unless --overwrite.
+
+--config FILE.yaml (or .json) gives options (top-level keys: dataset, recording, mode, frames, ...)
+and the full per-frame / sequence settings (sections fit: FitConfig, sequence: SequenceConfig);
+command-line flags override it.  Presets per mode are in configs/; a run's config.json replays it:
+    python programs/fit.py --config configs/proxd.yaml --dataset DIR --recording REC --out OUT
+    python programs/fit.py --config OUT/REC/config.json --out OUT2
 
 Exit status: 0 all selected frames done; 1 some frames failed (now or in an earlier run, not
 retried); 2 bad usage or input, or an OS error such as an unwritable or full --out (one line
@@ -30,13 +37,17 @@ import argparse
 import sys
 from pathlib import Path
 
+from prox_drake.cli_config import parse_args as parse_with_config
+from prox_drake.cli_config import section
 from prox_drake.errors import InputError
-from prox_drake.fit.config import SOLVERS
+from prox_drake.fit.config import SOLVERS, FitConfig
+from prox_drake.io.keypoint_formats import FORMATS as KEYPOINT_FORMATS
 
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=__doc__.split("\n", 1)[1].strip())  # the rest: once each
     p.add_argument("--dataset", type=Path, required=True, help="PROX-layout dataset folder")
     p.add_argument("--recording", nargs="+", default=["all"], help="recording name(s), or 'all'")
     p.add_argument("--mode", choices=["rgb", "prox", "smplifyd", "proxd"], default="prox")
@@ -51,6 +62,9 @@ def parse_args(argv=None):
                    help="skeleton-sphere self-penetration (default off, as benchmarked)")
     p.add_argument("--body", choices=["anny", "smplx"], default="anny")
     p.add_argument("--model-path", type=Path, default=None, help="SMPL-X model file (--body smplx)")
+    p.add_argument("--keypoint-format", choices=("auto",) + KEYPOINT_FORMATS, default="auto",
+                   help="keypoint files' format, mapped onto BODY_25 (default auto: detected per file; OpenPose "
+                        "BODY_25 / BODY_25B, COCO-17 / COCO-WholeBody / MPII-16 as COCO results or MMPose JSON)")
     p.add_argument("--overwrite", action="store_true", help="refit frames that already have results")
     p.add_argument("--retry-failed", action="store_true",
                    help="refit frames that failed in an earlier run, and results whose solver did not succeed")
@@ -67,23 +81,22 @@ def parse_args(argv=None):
     p.add_argument("--track-candidates", default="forward,backward",
                    help="--sequence with --init-results: tracked seeds each window is also solved from, "
                         "comma-separated ('forward', 'backward'; 'none': the per-frame seed alone; default: both)")
-    return p.parse_args(argv)
+    return parse_with_config(p, argv, sections={"fit": FitConfig, "sequence": "prox_drake.fit.sequence:SequenceConfig"},
+                             aliases={"model": "body"})
 
 
 def main(argv=None) -> int:
-    args = parse_args(argv)
     from prox_drake.cli import run_main
 
-    return run_main(lambda: _run(args, argv))
+    return run_main(lambda: _run(parse_args(argv), argv))  # a bad --config file is an error line too
 
 
 def _run(args, argv) -> int:
     from prox_drake.body import load_body_model
-    from prox_drake.fit.config import FitConfig, SolverConfig
     from prox_drake.fit.run import fit_recording, select_frames
     from prox_drake.io import ProxDataset
 
-    dataset = ProxDataset(args.dataset)
+    dataset = ProxDataset(args.dataset, keypoint_format=args.keypoint_format)
     recordings = dataset.recordings() if args.recording == ["all"] else args.recording
     unknown = [r for r in recordings if r not in dataset.recordings()]
     if unknown:
@@ -95,17 +108,20 @@ def _run(args, argv) -> int:
     for rec in recordings:  # a bad --frames or frame name is an error before anything is loaded or fitted
         select_frames(dataset.frames(rec), args.frames)
     model = load_body_model(args.body, model_path=args.model_path)
-    config = FitConfig(mode=args.mode, solver=SolverConfig(name=args.solver), penetration=args.penetration,
-                       self_penetration=args.self_penetration)
+    config = section(args, "fit", FitConfig, {"mode": "mode", "solver.name": "solver",
+                                              "penetration": "penetration", "self_penetration": "self_penetration"})
     header = {"argv": list(sys.argv if argv is None else argv)}
     failed = 0
     if args.sequence:
         from prox_drake.fit.run_sequence import fit_recording_sequence
         from prox_drake.fit.sequence import SequenceConfig
 
-        tracks = tuple(t.strip() for t in args.track_candidates.split(",") if t.strip() not in ("", "none"))
-        seq_config = SequenceConfig(frame=config, window=args.window, overlap=args.overlap,
-                                    iterations=args.iterations, track_candidates=tracks)
+        def tracks(text):
+            return tuple(t.strip() for t in text.split(",") if t.strip() not in ("", "none"))
+
+        seq_config = section(args, "sequence", SequenceConfig, {
+            "window": "window", "overlap": "overlap", "iterations": "iterations",
+            "track_candidates": ("track_candidates", tracks)}, frame=config)
     for rec in recordings:
         if args.sequence:
             summary = fit_recording_sequence(dataset, rec, model, seq_config, args.out, frames=args.frames,

@@ -17,6 +17,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from prox_drake.cli_config import parse_args  # noqa: E402
 from prox_drake.cli import EXIT_CODES_EPILOG, run_main  # noqa: E402
 from prox_drake.scene import SDFGrid, load_scene_mesh  # noqa: E402
 
@@ -30,8 +31,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="metres added around the mesh bounding box (default 0.5)")
     ap.add_argument("--no-cache", action="store_true", help="do not read or write the SDF cache")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
-    args = ap.parse_args(argv)
-    return run_main(lambda: _run(args))
+    return run_main(lambda: _run(parse_args(ap, argv)))  # parse_args: with --config FILE
 
 
 def _run(args) -> int:

@@ -13,10 +13,11 @@ Default size: 4 scenes x 1 still recording x 20 frames + 3 sequences x 60 frames
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from prox_drake.cli import EXIT_CODES_EPILOG, run_main
+from prox_drake.cli_config import given, parse_args
+from prox_drake.io.keypoint_formats import FORMATS as KEYPOINT_FORMATS
 from prox_drake.synth.generate import SCENE_KINDS, SEQUENCE_KINDS, SynthConfig, dumps, generate
 from prox_drake.synth.keypoints import NoiseConfig
 
@@ -51,21 +52,29 @@ def main(argv=None) -> int:
                     help="tiny dataset for tests (1 scene, 2 frames, sdf-dim 64, image-scale 0.1) unless overridden")
     ap.add_argument("--workers", type=int, default=2, help="scenes generated in parallel processes (same output)")
     ap.add_argument("--no-progress", action="store_true")
-    args = ap.parse_args(argv)
+    ap.add_argument("--keypoint-format", choices=KEYPOINT_FORMATS, default="body25",
+                    help="keypoint files' format (default OpenPose BODY_25; others drop what they lack)")
+    return run_main(lambda: _run(ap, parse_args(ap, argv)))  # parse_args: with --config FILE
+
+
+def _run(ap, args) -> int:
     if args.frames < 0 or args.sequence_frames < 1 or args.workers < 1:
         ap.error("--frames must be >= 0, --sequence-frames and --workers >= 1")
-    given = {a.lstrip("-").replace("-", "_") for a in (argv if argv is not None else sys.argv[1:]) if a.startswith("--")}
     noise = NoiseConfig(sigma_px=args.keypoint_sigma)
     if args.quick:
         over = {k: getattr(args, k) for k in ("scenes", "frames", "sequences", "sequence_frames", "sdf_dim", "image_scale")
-                if k in given}
+                if k in given(args)}
         cfg = SynthConfig.quick(args.out, args.seed, noise=noise, depth=not args.no_depth,
-                                progress=not args.no_progress, workers=args.workers, **over)
+                                progress=not args.no_progress, workers=args.workers,
+                                keypoint_format=args.keypoint_format, **over)
     else:
         cfg = SynthConfig(args.out, args.seed, scenes=args.scenes, frames=args.frames, sequences=args.sequences,
                           sequence_frames=args.sequence_frames, sdf_dim=args.sdf_dim, image_scale=args.image_scale,
-                          depth=not args.no_depth, noise=noise, progress=not args.no_progress, workers=args.workers)
-    return run_main(lambda: print(dumps(generate(cfg))))
+                          depth=not args.no_depth, noise=noise, progress=not args.no_progress, workers=args.workers,
+                          keypoint_format=args.keypoint_format)
+    summary = generate(cfg)
+    print(dumps(summary))
+    return 0
 
 
 if __name__ == "__main__":

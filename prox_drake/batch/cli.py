@@ -6,8 +6,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from prox_drake.cli_config import parse_args as parse_with_config
+from prox_drake.cli_config import section
 from prox_drake.errors import InputError
-from prox_drake.fit.config import SOLVERS
+from prox_drake.fit.config import SOLVERS, FitConfig
 
 DESCRIPTION = """Fit a whole PROX-layout dataset in parallel: on a local process pool or a Ray cluster.
 
@@ -25,15 +27,19 @@ manifest (its task's frame_errors) and gets OUT/<recording>/results/<frame>/000.
 task's other frames are kept, and reruns skip it unless --retry-failed.  A task failing as a
 whole is retried --retries times, then reported.  One run per output folder at a time.
 
+--config FILE.yaml gives the options and the full per-frame settings (section fit:, e.g. a preset
+from configs/); flags on the command line override it.
+
 Exit status: 0 all done; 1 some frames or tasks failed (now or in an earlier run, not retried);
-2 bad usage or input, or an OS error such as an unwritable or full --out (one line 'error: ...');
-130 interrupted.
+2 bad usage or input (or OUT holds results of a differently configured run), or an OS error such
+as an unwritable or full --out (one line 'error: ...'); 130 interrupted.
 """
 
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=DESCRIPTION.splitlines()[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=DESCRIPTION)
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=DESCRIPTION.split("\n", 1)[1].strip())  # the rest: the first line once
     p.add_argument("--dataset", type=Path, required=True, help="PROX-layout dataset folder")
     p.add_argument("--out", type=Path, required=True, help="results folder (shared by all workers)")
     p.add_argument("--recording", nargs="+", default=["all"], help="recording name(s), or 'all'")
@@ -55,21 +61,19 @@ def parse_args(argv=None):
     p.add_argument("--retry-failed", action="store_true",
                    help="refit frames that failed in an earlier run, and results whose solver did not succeed")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    return p.parse_args(argv)
+    return parse_with_config(p, argv, sections={"fit": FitConfig}, aliases={"model": "body"})
 
 
 def main(argv=None) -> int:
-    args = parse_args(argv)
     from prox_drake.cli import run_main
 
-    return run_main(lambda: _run(args, argv))
+    return run_main(lambda: _run(parse_args(argv), argv))  # a bad --config file is an error line too
 
 
 def _run(args, argv) -> int:
     from prox_drake.batch.driver import plan_tasks, run_batch
     from prox_drake.batch.executors import make_executor
     from prox_drake.batch.tasks import BatchSpec
-    from prox_drake.fit.config import FitConfig, SolverConfig
     from prox_drake.io import ProxDataset
 
     if args.chunk_size < 1 or args.retries < 0 or (args.workers is not None and args.workers < 1):
@@ -85,7 +89,7 @@ def _run(args, argv) -> int:
     if not recordings:
         raise InputError(args.dataset, "no recordings (neither recordings/ nor keypoints/ has a folder)")
     tasks = plan_tasks(dataset, recordings, args.frames, args.chunk_size)
-    config = FitConfig(mode=args.mode, solver=SolverConfig(name=args.solver), penetration=args.penetration)
+    config = section(args, "fit", FitConfig, {"mode": "mode", "solver.name": "solver", "penetration": "penetration"})
     spec = BatchSpec(dataset=str(args.dataset.resolve()), out=str(args.out.resolve()), config=config,
                      body=args.body, model_path=str(args.model_path.resolve()) if args.model_path else None,
                      retry_failed=args.retry_failed)
@@ -97,6 +101,9 @@ def _run(args, argv) -> int:
     try:
         summary = run_batch(spec, tasks, executor, retries=args.retries, progress=not args.quiet,
                             header={"argv": list(sys.argv if argv is None else argv), "chunk_size": args.chunk_size})
+    except InputError as exc:  # e.g. OUT holds results of a differently configured run
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     finally:
         executor.close()
     for line in summary.lines():

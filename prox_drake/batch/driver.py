@@ -117,7 +117,9 @@ def run_batch(spec: BatchSpec, tasks: list[Task], executor, retries: int = 2, pr
         task_fn: the worker function, ``task_fn(spec, task, scene_or_None) -> record dict``
             (``worker.run_task``; tests substitute fault-injecting ones).
     """
+    from prox_drake.config_io import claim_run_config, run_config
     from prox_drake.fit.run import recording_lock
+    from prox_drake.io import ProxDataset
 
     out = Path(spec.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -131,13 +133,16 @@ def run_batch(spec: BatchSpec, tasks: list[Task], executor, retries: int = 2, pr
         _clean_driver_tmp(out, recordings)
         for rec in recordings:
             recover_frames(out, rec)
-        return _run_locked(spec, tasks, executor, retries, progress, header, task_fn, out, recordings)
+        dataset = ProxDataset(spec.dataset)
+        for rec in recordings:
+            # Same run record as fit_recording writes (replayable by fit.py --config; a folder of a
+            # differently configured run is refused: InputError).
+            claim_run_config(out, rec, run_config(dataset, rec, spec.body, spec.config, model_path=spec.model_path))
+        return _run_locked(spec, tasks, executor, retries, progress, header, task_fn, out, dataset)
 
 
-def _run_locked(spec, tasks, executor, retries, progress, header, task_fn, out, recordings) -> BatchSummary:
+def _run_locked(spec, tasks, executor, retries, progress, header, task_fn, out, dataset) -> BatchSummary:
     from tqdm import tqdm
-
-    from prox_drake.io import ProxDataset, write_run_config
 
     manifest = Manifest(out, {**spec.to_dict(), "executor": executor.name, "retries": retries, **(header or {})})
     summary = BatchSummary(tasks=len(tasks))
@@ -163,10 +168,6 @@ def _run_locked(spec, tasks, executor, retries, progress, header, task_fn, out, 
             summary.skipped.append(task.task_id)
     manifest.write()
 
-    dataset = ProxDataset(spec.dataset)
-    for rec in recordings:
-        # Same run record as fit_recording writes, so results of both look alike.
-        write_run_config(out, rec, {"fit": spec.config.to_dict(), "model": spec.body, "dataset": str(dataset.root)})
     shared = {}
     if spec.config.uses_scene:
         for name in sorted({dataset.scene_of(t.recording) for t in todo}):

@@ -174,7 +174,7 @@ def run_task(spec: BatchSpec, task: Task, scene_payload: ScenePayload | None = N
                 data = frame_data(ds, rec, frame, camera, bundle, config)
                 stage = "fit"
                 fit = fit_frame(model, data, config)
-                result = to_result(model, fit)
+                result = to_result(model, fit, camera)
                 stage = "check"
                 problems = plausibility_problems(model, fit.params, result, data)
                 if problems:

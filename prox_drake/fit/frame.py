@@ -316,11 +316,21 @@ def _lying_head_direction(kp, cam: Camera, depth: float, up: np.ndarray, max_til
 
 
 # ----------------------------------------------------------------------------- terms per stage
+def _ignored_keypoints(keypoints: np.ndarray, config: FitConfig) -> tuple[str, ...]:
+    """``config.ignored_keypoints``, but the hips count when MidHip is not detected: PROX
+    ignores them because MidHip observes the pelvis (and hip annotations are ambiguous);
+    without MidHip (a missed detection, or a format without it) they are the only pelvis
+    observation, and ignoring them lets the body drift along the camera ray."""
+    if np.asarray(keypoints)[_IDX["MidHip"], 2] > 0:
+        return tuple(config.ignored_keypoints)
+    return tuple(n for n in config.ignored_keypoints if n not in ("LHip", "RHip"))
+
+
 def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: FitConfig, ctx: dict):
     costs, constraints, linear = [], [], []
     # The camera stage uses the torso alone (hips included, as PROX's init_joints_idxs).
     weights = (T.prox_joint_weights((), only=T.TORSO_KEYPOINTS) if stage.keypoints == "torso"
-               else T.prox_joint_weights(config.ignored_keypoints))
+               else T.prox_joint_weights(_ignored_keypoints(data.keypoints, config)))
     costs.append(T.KeypointReprojection(data.camera, data.keypoints, weights, sigma=config.keypoint_sigma,
                                         weight=stage.data_weight))
     if stage.free_body and stage.pose_prior > 0:
@@ -576,6 +586,7 @@ def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, 
     scene_on = config.uses_scene and stage.scene and data.scene is not None
     extra = np.zeros(0, dtype=int)
     t_stage = time.perf_counter()
+    history: list = []  # every round's iterations, in order
     for round_ in range(max_rounds):  # active-set rounds: add vertices found penetrating, re-solve
         if scene_on and config.penetration != "off":
             ctx["pen_points"] = _screened_penetration_points(model, params, data.scene.sdf, ctx["pen_candidates"],
@@ -595,6 +606,7 @@ def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, 
             options.setdefault(key, stage.max_iterations)
             report = solve(program, x0, config.solver.name, options, config.solver.feasibility)
         params = layout.unpack(report.x, params)
+        history += report.history
         state = FitState(model, layout, params)
         if not scene_on or config.penetration != "constraint":
             break
@@ -608,4 +620,5 @@ def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, 
         extra = np.union1d(extra, new)
     report.time = time.perf_counter() - t_stage  # all rounds
     report.rounds = round_ + 1
+    report.history = history
     return params, report

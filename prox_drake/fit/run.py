@@ -31,12 +31,13 @@ from pathlib import Path
 import numpy as np
 
 from prox_drake.body import BodyModel
+from prox_drake.config_io import claim_run_config, run_config
 from prox_drake.errors import InputError
 from prox_drake.fit.checks import PlausibilityLimits, check_fit
 from prox_drake.fit.config import FitConfig
 from prox_drake.fit.frame import FrameData, FrameFit, fit_frame, scene_box
 from prox_drake.fit.terms import prox_joint_weights
-from prox_drake.io import FrameResult, ProxDataset, write_frame_result, write_run_config
+from prox_drake.io import FrameResult, ProxDataset, write_frame_result
 from prox_drake.io.results import (
     begin_attempt,
     end_attempt,
@@ -213,7 +214,18 @@ def frame_data(dataset: ProxDataset, rec: str, frame: str, camera, scene, config
                      depth_points_W=depth, name=str(kp.path))
 
 
-def to_result(model: BodyModel, fit: FrameFit) -> FrameResult:
+def prox_params_of(model: BodyModel, params, camera=None) -> dict | None:
+    """PROX's ``000.pkl`` dict for SMPL-X bodies (C frame if ``camera``), None for other models."""
+    if model.name != "smplx":
+        return None
+    from prox_drake.io.prox_params import smplx_prox_params
+
+    return smplx_prox_params(model, params, None if camera is None else camera.X_WC)
+
+
+def to_result(model: BodyModel, fit: FrameFit, camera=None) -> FrameResult:
+    """The FrameResult of a fit; SMPL-X bodies also get PROX's pkl parameters (in the colour
+    camera frame when ``camera`` is given, as PROX writes them: ``io.prox_params``)."""
     out = model.forward(fit.params)
     summary = fit.summary()
     return FrameResult(
@@ -221,12 +233,15 @@ def to_result(model: BodyModel, fit: FrameFit) -> FrameResult:
         keypoints=out.keypoints.astype(np.float32), params=fit.params.as_dict(), model=model.name,
         status="; ".join(f"{s['stage']}: {s['status']}" for s in summary["stages"]),
         iterations=fit.iterations, time=fit.time, faces=model.faces,
+        prox_params=prox_params_of(model, fit.params, camera),
         # Per stage: solver, status, iterations, time, cost per term, largest violation, violated
-        # bindings by name (JSON, since result metadata holds scalars and strings only).
+        # bindings by name, and the per-iteration total cost and largest violation (4 significant
+        # digits; Gauss-Newton only) (JSON, since result metadata holds scalars and strings only).
         metadata={"success": bool(fit.success), "max_violation": float(fit.max_violation),
                   "orientation": fit.orientation, "limb_trials": "; ".join(summary["limb_trials"]),
                   "solver": fit.stages[-1][1].solver if fit.stages else "",
-                  "stages_json": json.dumps(summary["stages"], default=float)},
+                  "stages_json": json.dumps([dict(s, history=r.compact_history()) for s, (_, r)
+                                             in zip(summary["stages"], fit.stages)], default=float)},
     )  # fmt: skip
 
 
@@ -244,6 +259,10 @@ def fit_recording(dataset: ProxDataset, rec: str, model: BodyModel, config: FitC
     Raises:
         LockedError: another run holds ``<out>/<rec>``; InputError: a bad selection or
         recording; OSError: the output cannot be written (nothing half-written is left).
+
+    The run record ``<out>/<rec>/config.json`` (``config_io.run_config``) is written first; a
+    folder holding results of a differently configured run is refused (``InputError``) unless
+    ``overwrite``.
     """
     from tqdm import tqdm
 
@@ -251,7 +270,9 @@ def fit_recording(dataset: ProxDataset, rec: str, model: BodyModel, config: FitC
     all_frames = select_frames(dataset.frames(rec), frames)
     with recording_lock(out, rec):
         summary.recovered = recover_frames(out, rec)
-        write_run_config(out, rec, {"fit": config.to_dict(), "model": model.name, "dataset": str(dataset.root)})
+        record = run_config(dataset, rec, model.name, config, model_path=getattr(model, "path", None), frames=frames,
+                            keypoint_format=getattr(dataset, "keypoint_format", None))
+        claim_run_config(out, rec, record, overwrite, selected=all_frames)  # refuses another configuration's folder
         manifest = RunManifest(out, rec, header)
         todo = []
         for f in all_frames:
@@ -306,7 +327,7 @@ def _fit_frames(dataset, rec, model, config, out, todo, summary, manifest, limit
             data = frame_data(dataset, rec, frame, camera, scene, config)
             stage = "fit"
             fit = fit_frame(model, data, config)
-            result = to_result(model, fit)
+            result = to_result(model, fit, camera)
             stage = "check"
             problems = plausibility_problems(model, fit.params, result, data, limits) if limits else []
             if problems:

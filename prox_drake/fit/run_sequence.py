@@ -3,9 +3,10 @@
 Same outputs as the per-frame driver (``run.py``): one result per frame in PROX's layout
 (``<out>/<rec>/results/<frame>/000.npz`` + mesh, written atomically through
 ``io.write_frame_result``) and the run's configuration (``config.json``, the
-``SequenceConfig``).  Every selected frame gets a result, frames without a usable detection
-included: they are bridged by the temporal terms and flagged ``meta_bridged`` (with the
-reason in ``meta_bridge_reason``).
+``SequenceConfig``; ``config_io.run_config``: a rerun into a folder of a differently configured
+run is refused unless ``overwrite``).  Every selected frame gets a result, frames without a
+usable detection included: they are bridged by the temporal terms and flagged ``meta_bridged``
+(with the reason in ``meta_bridge_reason``).
 
 Windows follow ``sequence.window_plan``; each frame is written by exactly one window.  Resume:
 a window whose kept frames all have results is skipped; the next window then reads its pinned
@@ -32,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from prox_drake.body import BodyModel, BodyParams
+from prox_drake.config_io import claim_run_config, run_config
 from prox_drake.errors import InputError
 from prox_drake.fit.frame import FrameData
 from prox_drake.fit.checks import PlausibilityLimits
@@ -44,6 +46,7 @@ from prox_drake.fit.run import (
     frame_data,
     frame_fault,
     plausibility_problems,
+    prox_params_of,
     recording_inputs,
     recording_lock,
     select_frames,
@@ -56,7 +59,7 @@ from prox_drake.fit.sequence import (
     tracked_seeds,
     window_plan,
 )
-from prox_drake.io import FrameResult, ProxDataset, read_frame_result, write_frame_result, write_run_config
+from prox_drake.io import FrameResult, ProxDataset, read_frame_result, write_frame_result
 from prox_drake.io.results import (
     begin_attempt,
     end_attempt,
@@ -110,7 +113,7 @@ def _load(dataset: ProxDataset, rec: str, frame: str, camera, scene, config: Seq
 
 
 def _to_result(model: BodyModel, params: BodyParams, report, window: tuple[int, int], bridged: str,
-               seconds: float) -> FrameResult:
+               seconds: float, camera=None) -> FrameResult:
     out = model.forward(params)
     stage = {"stage": f"sequence window {window[0]}:{window[1]}", "solver": report.solver, "status": report.status,
              "success": bool(report.success), "iterations": report.iterations, "time": report.time,
@@ -122,6 +125,7 @@ def _to_result(model: BodyModel, params: BodyParams, report, window: tuple[int, 
         vertices=out.vertices.astype(np.float32), joints=out.joints.astype(np.float32),
         keypoints=out.keypoints.astype(np.float32), params=params.as_dict(), model=model.name,
         status=f"{stage['stage']}: {report.status}", iterations=report.iterations, time=seconds, faces=model.faces,
+        prox_params=prox_params_of(model, params, camera),
         metadata={"success": bool(report.success), "max_violation": float(report.max_violation),
                   "orientation": "sequence", "solver": report.solver, "sequence": True,
                   "window": f"{window[0]}:{window[1]}", "bridged": bool(bridged), "bridge_reason": bridged,
@@ -168,8 +172,12 @@ def fit_recording_sequence(dataset: ProxDataset, rec: str, model: BodyModel, con
     """
     summary = SequenceSummary(rec)
     names = select_frames(dataset.frames(rec), frames)
+    record = run_config(dataset, rec, model.name, config.frame, model_path=getattr(model, "path", None),
+                        frames=frames, sequence=config, init_results=init_results,
+                        keypoint_format=getattr(dataset, "keypoint_format", None))
     with recording_lock(out, rec):
         summary.recovered = recover_frames(out, rec)
+        claim_run_config(out, rec, record, overwrite, free=())  # the frame selection is the sequence: part of the run
         manifest = RunManifest(out, rec, header)
         _fit_sequence(dataset, rec, model, config, out, names, overwrite, progress, init_results, on_window,
                       retry_failed, limits, summary, manifest)
@@ -181,8 +189,6 @@ def _fit_sequence(dataset, rec, model, config, out, names, overwrite, progress, 
                   retry_failed, limits, summary, manifest) -> None:
     from tqdm import tqdm
 
-    write_run_config(out, rec, {"sequence": config.to_dict(), "fit": config.frame.to_dict(), "model": model.name,
-                                "dataset": str(dataset.root), "init": str(init_results) if init_results else "track"})
     plan = window_plan(len(names), config.window, config.overlap)
     todo = []
     status = {f: ("todo" if overwrite else frame_status(out, rec, f, check_success=retry_failed)) for f in names}
@@ -259,7 +265,7 @@ def _fit_sequence(dataset, rec, model, config, out, names, overwrite, progress, 
         seconds = (time.perf_counter() - t0) / max(ke - ks, 1)
         for i in range(ks, ke):
             frame, (data_i, why) = names[i], loaded[i - s]
-            result = _to_result(model, params[i - s], report, (s, e), why, seconds)
+            result = _to_result(model, params[i - s], report, (s, e), why, seconds, camera)
             problems = []
             if limits is not None:
                 check_data = data_i if data_i is not None else FrameData(

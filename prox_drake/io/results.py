@@ -4,7 +4,7 @@
 
     <out>/<rec>/config.json                     run configuration (write_run_config)
     <out>/<rec>/results/<frame>/000.npz         FrameResult (this module's format, no pickles)
-    <out>/<rec>/results/<frame>/000.pkl         PROX-compatible SMPL-X parameters (optional)
+    <out>/<rec>/results/<frame>/000.pkl         PROX-compatible SMPL-X parameters (SMPL-X fits)
     <out>/<rec>/meshes/<frame>/000.ply          body mesh, world frame W
     <out>/<rec>/results/<frame>/000.failed.json a frame that failed (reason), instead of a result
     <out>/<rec>/results/<frame>/000.attempts    fits of the frame begun and not finished (a count)
@@ -37,6 +37,30 @@ npz keys: ``vertices`` (V, 3), ``joints`` (J, 3), ``keypoints`` (25, 3) -- all w
 frame, metres; optional ``faces`` (F, 3); ``param_<name>`` for each fitted parameter;
 ``model``, ``solver_status``, ``iterations``, ``time`` (seconds) and ``meta_<name>`` as 0-d
 arrays.  Read with ``allow_pickle=False``.
+
+``param_*`` layout (float64; angles are axis-angle in radians, parent-relative):
+
+* ``param_translation`` (3,) metres in W and ``param_global_rotation`` (3,) in W, about the
+  model's root: a rest-pose point x goes to ``R (x - c) + c + t`` with ``c`` =
+  ``BodyModel.root_offset(shape)`` (ANNY: the origin, its root joint; SMPL-X: the pelvis
+  joint J_0(betas, expression)), so the root joint sits at ``t + c`` = ``joints[0]``.
+  This is SMPL-X's own ``global_orient`` / ``transl`` convention, but in W, not in PROX's
+  camera frame (the pkl is in C; ``io.prox_params``).
+* ANNY (V = 13 718, J = 163): ``param_shape`` (6,) phenotype ``[gender, age, muscle,
+  weight, height, proportions]``; ``param_pose`` (163, 3), one row per ``model.joint_names``
+  (body-models' ANNY order; row 0 ``root`` unused, the global rotation replaces it), each
+  in its rest-bone frame (local Y along the bone).
+* SMPL-X (V = 10 475, J = 55): ``param_shape`` (n_betas,) betas (PROX: 10);
+  ``param_pose`` (55, 3) in SMPL-X joint order, expressed in the body axes (rest frames
+  ``[I | J_j]``): row 0 pelvis (unused, = ``param_global_rotation``), rows 1-21 the body
+  (PROX's 63-value ``body_pose``: L/R hip, spine1, L/R knee, spine2, L/R ankle, spine3, L/R
+  foot, neck, L/R collar, head, L/R shoulder, L/R elbow, L/R wrist), 22 jaw, 23 left eye,
+  24 right eye, 25-39 left-hand and 40-54 right-hand fingers (index, middle, pinky, ring,
+  thumb; 3 joints each).  ``param_expression`` (n_expression,) when set.  Hands follow
+  smplx's convention: a finger's axis-angle is ``param_pose[row]`` + ``hands_mean`` (unless
+  the model was loaded with ``flat_hand_mean``; PROX's default is not flat) +
+  ``param_{left,right}_hand_pca`` @ ``hands_components[:num_pca_comps]`` when present; the
+  fit leaves finger rows at zero and no PCA, i.e. the mean hand.
 """
 
 from __future__ import annotations
@@ -463,35 +487,76 @@ def write_frame_result(
     return True
 
 
+# A PROX result npz is ~0.5 MB (10,475 SMPL-X vertices); 1 GiB only stops absurd files.
+MAX_RESULT_BYTES = 1024 * 1024 * 1024
+
+
+def _scalar(path: Path, arrays: dict, key: str, kind: type, default):
+    """A 0-d (or 1-element) array as ``kind``; InputError naming ``path`` otherwise."""
+    if key not in arrays:
+        return default
+    arr = arrays[key]
+    if arr.size != 1:
+        raise InputError(path, f"{key!r} must be a single value, got shape {arr.shape}")
+    try:
+        return kind(arr.reshape(()).item()) if kind is not str else str(arr.reshape(()))
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(path, f"{key!r} is not a {kind.__name__}: {arr.reshape(())!r}") from None
+
+
+def _check_points(path: Path, arrays: dict, key: str) -> np.ndarray:
+    arr = arrays[key]
+    if arr.ndim != 2 or arr.shape[1] != 3 or arr.dtype.kind not in "iuf":
+        raise InputError(path, f"{key!r} must be a numeric (n, 3) array, got {arr.dtype} with shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise InputError(path, f"{key!r} holds NaN or infinite values")
+    return arr
+
+
 def read_frame_result(path_or_out: str | os.PathLike, rec: str | None = None, frame: str | None = None,
                       person: int = 0, with_pkl: bool = True) -> FrameResult:
     """Read a FrameResult from an npz path, or from ``(out, rec, frame)``.
 
     Raises:
-        InputError naming the file if missing, unreadable, or lacking required keys.
+        InputError naming the file if missing, larger than 1 GiB, unreadable (any decoder
+        exception), lacking required keys, with ``vertices``/``joints``/``keypoints`` not
+        finite numeric (n, 3) arrays, ``faces`` not (F, 3) indices into the vertices, or
+        non-scalar ``model``/``solver_status``/``iterations``/``time``.
     """
     path = Path(path_or_out) if rec is None else result_path(path_or_out, rec, frame, person)
     if not path.is_file():
         raise InputError(path, "result file not found")
+    from prox_drake.io.jsonio import check_file_size
+
+    check_file_size(path, MAX_RESULT_BYTES, "result file")
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {key: data[key] for key in data.files}
-    except Exception as exc:  # zipfile/ValueError/OSError: all mean a broken file
-        raise InputError(path, f"cannot read result npz ({exc})") from None
+    except Exception as exc:  # zipfile/ValueError/OSError/EOFError/MemoryError: all mean a broken file
+        raise InputError(path, f"cannot read result npz ({type(exc).__name__}: {exc})") from None
     for key in ("vertices", "joints", "keypoints"):
         if key not in arrays:
             raise InputError(path, f"missing array {key!r}")
+        _check_points(path, arrays, key)
+    faces = arrays.get("faces")
+    if faces is not None:
+        if faces.ndim != 2 or faces.shape[1] != 3 or faces.dtype.kind not in "iu":
+            raise InputError(path, f"'faces' must be an integer (F, 3) array, got {faces.dtype} with shape {faces.shape}")
+        if faces.size and (faces.min() < 0 or faces.max() >= len(arrays["vertices"])):
+            raise InputError(path, f"'faces' index outside the {len(arrays['vertices'])} vertices")
     result = FrameResult(
         vertices=arrays["vertices"],
         joints=arrays["joints"],
         keypoints=arrays["keypoints"],
         params={k[len("param_"):]: v for k, v in arrays.items() if k.startswith("param_")},
-        model=str(arrays["model"]) if "model" in arrays else "",
-        status=str(arrays["solver_status"]) if "solver_status" in arrays else "",
-        iterations=int(arrays["iterations"]) if "iterations" in arrays else 0,
-        time=float(arrays["time"]) if "time" in arrays else 0.0,
-        faces=arrays.get("faces"),
-        metadata={k[len("meta_"):]: _meta_from_array(v) for k, v in arrays.items() if k.startswith("meta_")},
+        model=_scalar(path, arrays, "model", str, ""),
+        status=_scalar(path, arrays, "solver_status", str, ""),
+        iterations=_scalar(path, arrays, "iterations", int, 0),
+        time=_scalar(path, arrays, "time", float, 0.0),
+        faces=faces,
+        # Only 0-d arrays become Python scalars (.item() of a longer array would raise).
+        metadata={k[len("meta_"):]: _meta_from_array(v) if v.ndim == 0 else v
+                  for k, v in arrays.items() if k.startswith("meta_")},
     )
     pkl = path.with_suffix(".pkl")
     if with_pkl and pkl.is_file():
@@ -551,9 +616,12 @@ class _NumpyOnlyUnpickler(pickle.Unpickler):
 
 def read_prox_pkl(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """Read a PROX result pkl (ours, or PROX's/MoSh's) safely: only numpy arrays allowed."""
+    from prox_drake.io.jsonio import check_file_size
+
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "pkl file not found")
+    check_file_size(path, MAX_RESULT_BYTES, "pkl file")  # read whole into memory: bound it first
     try:
         with open(path, "rb") as handle:
             data = _NumpyOnlyUnpickler(io.BytesIO(handle.read()), encoding="latin1").load()
