@@ -299,20 +299,21 @@ def test_nonfinite_and_unsuccessful_results(ds, tmp_path, monkeypatch, model):
 
 
 def test_implausible_real_inputs_fail(ds, tmp_path, monkeypatch, model):
-    """Keypoints all on one pixel and a focal length of 1e300 (the camera is monkeypatched, as
-    the readers will refuse such a file): failed with a reason, never stored as done."""
+    """A person 2 % of its size (a detection the readers may accept) and a focal length of 1e300
+    (the camera is monkeypatched, as the readers refuse such a file): failed with a reason (before
+    or after the fit), never stored as done."""
     out = tmp_path / "out"
     f0, f1 = ds.frames[:2]
     path = ds.ds.keypoints_path(ds.rec, f0)
     data = json.loads(path.read_text())
     for person in data["people"]:
         kp = np.asarray(person["pose_keypoints_2d"], float).reshape(25, 3)
-        kp[:, :2] = [700.0, 400.0]
+        kp[:, :2] = (kp[:, :2] - kp[:, :2].mean(0)) * 0.02 + 500.0
         person["pose_keypoints_2d"] = kp.ravel().tolist()
     path.write_text(json.dumps(data))
     summary = fit_recording(ds.ds, ds.rec, model, run_mod.FitConfig(mode="rgb"), out, frames=f"{f0},{f1}",
                             progress=False)
-    assert [f for f, _ in summary.failed] == [f0] and "implausible result" in summary.failed[0][1], summary.failed
+    assert [f for f, _ in summary.failed] == [f0] and str(path) in summary.failed[0][1], summary.failed
     assert f1 in summary.fitted and not result_done(out, ds.rec, f0)
     camera = ds.ds.camera(ds.ds.scene_of(ds.rec))
     camera.fx = camera.fy = 1e300
