@@ -458,6 +458,7 @@ def test_kill_at_every_write_step_of_overwrite(ds, tmp_path, monkeypatch, model)
     old = {f: float(read_frame_result(template, ds.rec, f).params["translation"][2]) for f in frames}
     new = {f: old[f] + 0.05 for f in frames}
     monkeypatch.setattr(run_mod, "fit_frame", fake_fit(model, ds, dz=0.05))
+    monkeypatch.setattr(np, "savez_compressed", np.savez)  # speed only: zlib took half of each write
 
     def overwrite(out):
         return lambda: fit_recording(ds.ds, ds.rec, model, cfg, out, frames=spec, overwrite=True, progress=False)
@@ -465,7 +466,7 @@ def test_kill_at_every_write_step_of_overwrite(ds, tmp_path, monkeypatch, model)
     probe = tmp_path / "probe"
     shutil.copytree(template, probe)
     steps = _run_killed_at(0, overwrite(probe))
-    assert steps > 10
+    assert steps > 10, steps
     seen = set()
     for k in range(1, steps + 1):
         out = tmp_path / f"k{k}"
