@@ -20,11 +20,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout
 
+from prox_drake.cli import EXIT_CODES_EPILOG, run_main
 from prox_drake.errors import InputError  # noqa: E402
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog="\n\n".join(__doc__.split("\n\n")[1:]),
+def _main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog="\n\n".join(__doc__.split("\n\n")[1:] + [EXIT_CODES_EPILOG]),
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--prox", required=True, type=Path, help="PROX quantitative folder (fittings/mosh/, vicon2scene.json)")
     parser.add_argument("--model-path", required=True, type=Path, help="the subject's SMPL-X file (SMPLX_MALE.npz / .pkl)")
@@ -51,6 +52,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"ground truth ({summary.frame} frame) -> {(args.out or args.prox) / 'ground_truth'}")
     print("\n".join(summary.lines()))
     return 0
+
+
+def main(argv=None) -> int:
+    """Exit status as every program: 0 done, 2 bad usage/input or an OS error (one line)."""
+    return run_main(lambda: _main(argv))
 
 
 if __name__ == "__main__":

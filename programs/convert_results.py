@@ -24,12 +24,13 @@ import argparse
 import sys
 from pathlib import Path
 
+from prox_drake.cli import EXIT_CODES_EPILOG, run_main
 from prox_drake.errors import InputError
 
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog="\n".join(__doc__.splitlines()[1:]) + "\n\n" + EXIT_CODES_EPILOG)
     p.add_argument("input", type=Path, help="a result file, or a folder with <rec>/results/<frame>/ files")
     p.add_argument("--to", choices=["pkl", "ply", "npz"], required=True, help="output format")
     p.add_argument("--from", dest="source", choices=["npz", "pkl"], default=None,
@@ -44,7 +45,7 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
-def main(argv=None) -> int:
+def _main(argv=None) -> int:
     args = parse_args(argv)
     from prox_drake.io import convert
 
@@ -77,6 +78,11 @@ def main(argv=None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0
+
+
+def main(argv=None) -> int:
+    """Exit status as every program: 0 done, 2 bad usage/input or an OS error (one line)."""
+    return run_main(lambda: _main(argv))
 
 
 if __name__ == "__main__":

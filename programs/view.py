@@ -27,6 +27,7 @@ import time
 import webbrowser
 from pathlib import Path
 
+from prox_drake.cli import EXIT_CODES_EPILOG, run_main
 from prox_drake.cli_config import parse_args
 from prox_drake.errors import InputError
 
@@ -45,10 +46,10 @@ def _plots(args, out: Path, rec: str) -> list[Path]:
     return []
 
 
-def main(argv: list[str] | None = None) -> int:
+def _main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     epilog="\n".join(__doc__.splitlines()[1:]))
+                                     epilog="\n".join(__doc__.splitlines()[1:]) + "\n\n" + EXIT_CODES_EPILOG)
     parser.add_argument("results", type=Path, help="a recording's results folder OUT/REC, or OUT with --recording")
     parser.add_argument("--recording", help="recording name inside OUT")
     parser.add_argument("--frames", help="'a:b[:step]' over the result frames (0-based; default all)")
@@ -140,6 +141,11 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         server.close()
     return 0
+
+
+def main(argv=None) -> int:
+    """Exit status as every program: 0 done, 2 bad usage/input or an OS error (one line)."""
+    return run_main(lambda: _main(argv))
 
 
 if __name__ == "__main__":
