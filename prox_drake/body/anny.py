@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from prox_drake.body import lbs
+from prox_drake.body.landmarks import LANDMARK_NAMES, landmark_rows
 from prox_drake.body.model import BODY25_NAMES, BodyModel, Identity
 from prox_drake.errors import ModelFileError
 from prox_drake.paths import atomic_save_npz, cache_dir
@@ -263,6 +264,8 @@ class AnnyModel(BodyModel):
         self.twist_segments = TWIST_SEGMENTS
         self._setup_tree()
         self._keypoints: lbs.PointSet | None = None
+        self._landmarks: dict[tuple[str, ...], lbs.PointSet] = {}
+        self._landmark_rows: dict[str, np.ndarray] | None = None
         from prox_drake.body import contact, limits  # noqa: PLC0415 (avoid import cycle)
 
         self.contact_sets = contact.anny_contact_sets(self)
@@ -310,6 +313,25 @@ class AnnyModel(BodyModel):
             self._keypoints = regressor_point_set(self.regressor, self._skin_idx, self._skin_w,
                                                   self._template, self._vertex_basis, "BODY_25")
         return self._keypoints
+
+    landmark_names = LANDMARK_NAMES
+
+    def landmark_points(self, names) -> lbs.PointSet:
+        """Format-native landmarks (``body/landmarks.py``: HeadTop, UpperNeck) as virtual
+        vertices, like the BODY_25 keypoints (exactly ``rows @ vertices``); cached per name list."""
+        names = tuple(names)
+        unknown = [n for n in names if n not in LANDMARK_NAMES]
+        if unknown:
+            raise KeyError(f"anny defines no landmarks {unknown}; known: {', '.join(LANDMARK_NAMES)}")
+        hit = self._landmarks.get(names)
+        if hit is None:
+            if self._landmark_rows is None:
+                self._landmark_rows = dict(zip(LANDMARK_NAMES, landmark_rows(self, LANDMARK_NAMES)))
+            A = np.stack([self._landmark_rows[n] for n in names])
+            hit = regressor_point_set(A, self._skin_idx, self._skin_w, self._template, self._vertex_basis,
+                                      "+".join(names))
+            self._landmarks[names] = hit
+        return hit
 
     def rest_vertices(self, shape: np.ndarray) -> np.ndarray:
         """(V, 3) unposed vertices for a shape (root not recentred)."""

@@ -245,6 +245,17 @@ class BodyModel:
     def keypoint_points(self) -> lbs.PointSet:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    # Format-native landmarks this backend defines (``body/landmarks.py``); none by default.
+    landmark_names: tuple[str, ...] = ()
+
+    def landmark_points(self, names) -> lbs.PointSet:
+        """The landmarks ``names`` (each in ``landmark_names``) as one PointSet, in that order.
+
+        Raises:
+            KeyError: a name this backend does not define.
+        """
+        raise KeyError(f"{self.name} defines no landmarks {tuple(names)}")
+
     def evaluate(self, points: lbs.PointSet, params: BodyParams, layout=None, with_jacobian: bool = False,
                  kinematics=None):
         """Positions of ``points`` and, optionally, their Jacobian w.r.t. ``layout``'s vector.

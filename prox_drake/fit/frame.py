@@ -43,6 +43,10 @@ class FrameData:
         scene: a ``prox_drake.scene.Scene`` (sdf, mesh) or None.
         depth_points_W: (M, 3) body-masked depth points in world coordinates, or None.
         name: label for messages (the keypoint file).
+        landmarks: the keypoint format's points BODY_25 lacks (``Keypoints2D.landmarks``:
+            name -> (3,) x px, y px, confidence), fitted to the body model's landmarks of
+            those names (``body/landmarks.py``) in the stages on all keypoints; names the
+            model does not define are ignored.
     """
 
     keypoints: np.ndarray
@@ -50,6 +54,7 @@ class FrameData:
     scene: object = None
     depth_points_W: np.ndarray | None = None
     name: str = ""
+    landmarks: dict | None = None
 
 
 @dataclass
@@ -326,6 +331,13 @@ def _ignored_keypoints(keypoints: np.ndarray, config: FitConfig) -> tuple[str, .
     return tuple(n for n in config.ignored_keypoints if n not in ("LHip", "RHip"))
 
 
+def observed_landmarks(model: BodyModel, data: FrameData) -> tuple[str, ...]:
+    """Names of ``data.landmarks`` the model defines and the detector saw (confidence > 0),
+    in the model's ``landmark_names`` order."""
+    got = data.landmarks or {}
+    return tuple(n for n in getattr(model, "landmark_names", ()) if n in got and np.asarray(got[n], float)[2] > 0)
+
+
 def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: FitConfig, ctx: dict):
     costs, constraints, linear = [], [], []
     # The camera stage uses the torso alone (hips included, as PROX's init_joints_idxs).
@@ -333,6 +345,12 @@ def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: Fi
                else T.prox_joint_weights(_ignored_keypoints(data.keypoints, config)))
     costs.append(T.KeypointReprojection(data.camera, data.keypoints, weights, sigma=config.keypoint_sigma,
                                         weight=stage.data_weight))
+    names = observed_landmarks(model, data) if stage.keypoints == "all" else ()
+    if names:
+        obs = np.array([data.landmarks[n] for n in names], float)
+        costs.append(T.KeypointReprojection(data.camera, obs, np.ones(len(names)), sigma=config.keypoint_sigma,
+                                            weight=stage.data_weight, points=model.landmark_points(names),
+                                            name="E_J landmarks"))
     if stage.free_body and stage.pose_prior > 0:
         if config.pose_prior == "anatomical":
             costs.append(AnatomicalPosePrior(layout, config=config.pose_prior_config, weight=stage.pose_prior))

@@ -68,7 +68,7 @@ def frame_data(dataset: ProxDataset, rec: str, frame: str, camera, scene, config
     if config.uses_depth:
         depth = dataset.depth_points_world(rec, frame)
     return FrameData(keypoints=kp.body, camera=camera, scene=scene if config.uses_scene else None,
-                     depth_points_W=depth, name=str(kp.path))
+                     depth_points_W=depth, name=str(kp.path), landmarks=dict(kp.landmarks))
 
 
 def prox_params_of(model: BodyModel, params, camera=None) -> dict | None:

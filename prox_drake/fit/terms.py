@@ -65,11 +65,18 @@ class KeypointReprojection(Term):
     ``cost = weight * sum_j (w_j c_j)^2 * GMoF_sigma(u_j - u_obs_j)`` summed over x and y,
     with OpenPose confidences c_j and per-keypoint weights w_j (0 for ignored keypoints).
 
+    The same term serves a format's own landmarks (``body/landmarks.py``: MPII's and
+    BODY_25B's HeadTop, UpperNeck), given as ``points``: K model points (a ``PointSet`` of
+    ``model.landmark_points``) with K observations; the residual and its Jacobian are the same
+    (the projection of skinned virtual vertices), only the point set differs.
+
     Attributes:
         camera: colour camera (X_WC, intrinsics).
-        observed: (25, 3) OpenPose keypoints (x px, y px, confidence).
-        joint_weights: (25,) per-keypoint weights.
+        observed: (K, 3) keypoints (x px, y px, confidence); K = 25 (OpenPose BODY_25 order)
+            unless ``points`` is given.
+        joint_weights: (K,) per-keypoint weights.
         sigma: GMoF scale in pixels (PROX: 100).
+        points: the K model points observed, or None for the model's BODY_25 keypoints.
     """
 
     camera: Camera
@@ -79,14 +86,20 @@ class KeypointReprojection(Term):
     weight: float = 1.0
     name: str = "E_J keypoints"
     loss: str = "gmof"
+    points: object = None
 
     def __post_init__(self):
         self.observed = np.asarray(self.observed, dtype=float)
         self._w = np.asarray(self.joint_weights, float) * self.observed[:, 2]
         self._rows = np.flatnonzero(self._w > 0)
 
+    def _model_points(self, state: FitState, with_jacobian: bool = True):
+        if self.points is None:
+            return state.keypoints(with_jacobian)
+        return state.points(self.points, with_jacobian)
+
     def residuals(self, state: FitState):
-        kp, J = state.keypoints()
+        kp, J = self._model_points(state)
         rows = self._rows
         uv, _, duv = self.camera.project(kp[rows], with_jacobian=True)
         r = (uv - self.observed[rows, :2]).reshape(-1)
@@ -96,8 +109,8 @@ class KeypointReprojection(Term):
         return w * s, w[:, None] * Js
 
     def pixel_errors(self, state: FitState) -> np.ndarray:
-        """(25,) reprojection error in pixels (NaN where not observed)."""
-        kp, _ = state.keypoints(with_jacobian=False), None
+        """(K,) reprojection error in pixels (NaN where not observed)."""
+        kp = self._model_points(state, with_jacobian=False)
         uv, _ = self.camera.project(kp[0] if isinstance(kp, tuple) else kp)
         err = np.linalg.norm(uv - self.observed[:, :2], axis=1)
         err[self.observed[:, 2] <= 0] = np.nan

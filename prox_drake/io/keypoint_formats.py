@@ -19,7 +19,10 @@ Formats (``FORMATS``) and where their point orders come from:
 
 Mapping onto BODY_25 (``Keypoints2D.body``): points with the same anatomical name are
 copied; MPII's pelvis -> MidHip and thorax -> Neck.  Points a format has and BODY_25 lacks
-(UpperNeck, HeadTop, MPII's upper neck) are dropped; BODY_25 points the format lacks (COCO:
+(BODY_25B's UpperNeck and HeadTop, MPII's upper neck and head top) go to
+``Keypoints2D.landmarks`` under the names ``UpperNeck`` / ``HeadTop`` (``LANDMARKS``), which
+the fit matches to the body model's own landmarks of those names (``body/landmarks.py``);
+BODY_25 points the format lacks (COCO:
 feet; MPII: nose, eyes, ears, feet) stay at confidence 0, so the fit ignores them.  The one
 exception, ``midpoints=True`` (default): a format without MidHip / Neck gets them as the
 midpoint of its two hips / shoulders (confidence = the smaller of the two), which is how
@@ -79,6 +82,9 @@ POINTS: dict[str, tuple[str | None, ...]] = {
                "RWrist", "RElbow", "RShoulder", "LShoulder", "LElbow", "LWrist"),
 }
 FORMATS = tuple(POINTS)
+# Points of a format without a BODY_25 counterpart, by index: the landmark names they carry.
+LANDMARKS: dict[str, dict[int, str]] = {"body25b": {17: "UpperNeck", 18: "HeadTop"},
+                                        "mpii16": {8: "UpperNeck", 9: "HeadTop"}}
 N_POINTS = {"body25": 25, "coco17": 17, "coco_wholebody": 133, "body25b": 25, "mpii16": 16}
 _BY_COUNT = {17: "coco17", 133: "coco_wholebody", 16: "mpii16"}
 _MMPOSE_DATASETS = {"coco": "coco17", "coco_wholebody": "coco_wholebody", "mpii": "mpii16"}
@@ -98,6 +104,7 @@ def to_body25(points: np.ndarray, fmt: str, midpoints: bool = True) -> Keypoints
     for i, name in enumerate(POINTS[fmt]):
         if name is not None:
             kp.body[_I25[name]] = pts[i]
+    kp.landmarks = {name: pts[i].copy() for i, name in LANDMARKS.get(fmt, {}).items() if pts[i, 2] > 0}
     if fmt == "coco_wholebody":
         kp.face[:68], kp.left_hand[:], kp.right_hand[:] = pts[_WB_FACE], pts[_WB_LEFT], pts[_WB_RIGHT]
     if midpoints and fmt != "body25":
@@ -109,8 +116,9 @@ def to_body25(points: np.ndarray, fmt: str, midpoints: bool = True) -> Keypoints
 
 
 def from_body25(kp: Keypoints2D, fmt: str) -> np.ndarray:
-    """Keypoints2D -> (n, 3) points of format ``fmt``; points BODY_25 lacks are zeros (the
-    inverse of ``to_body25`` on every point both formats have)."""
+    """Keypoints2D -> (n, 3) points of format ``fmt``; the format's landmarks (``LANDMARKS``)
+    from ``kp.landmarks`` where given, other points BODY_25 lacks are zeros (the inverse of
+    ``to_body25`` on every point both formats have)."""
     if fmt not in POINTS:
         raise ValueError(f"unknown keypoint format {fmt!r}; use one of {', '.join(FORMATS)}")
     out = np.zeros((N_POINTS[fmt], 3))
@@ -118,6 +126,9 @@ def from_body25(kp: Keypoints2D, fmt: str) -> np.ndarray:
     for i, name in enumerate(POINTS[fmt]):
         if name is not None:
             out[i] = body[_I25[name]]
+    for i, name in LANDMARKS.get(fmt, {}).items():
+        if name in kp.landmarks:
+            out[i] = kp.landmarks[name]
     if fmt == "coco_wholebody":
         out[_WB_FACE], out[_WB_LEFT], out[_WB_RIGHT] = kp.face[:68], kp.left_hand, kp.right_hand
     return out
@@ -261,7 +272,8 @@ def _read_openpose(path: Path, fmt: str, midpoints: bool) -> list[Keypoints2D]:
         fmt = _openpose_layout(people)
     if fmt == "body25b":
         for p in people:
-            p.body = to_body25(p.body, "body25b", midpoints).body  # hands and face: OpenPose's own
+            mapped = to_body25(p.body, "body25b", midpoints)  # hands and face: OpenPose's own
+            p.body, p.landmarks = mapped.body, mapped.landmarks
     return people
 
 
@@ -307,7 +319,7 @@ def keypoints_dict(people: list[Keypoints2D], fmt: str, form: str = "coco"):
     if fmt in ("body25", "body25b"):
         if fmt == "body25b":
             people = [Keypoints2D(body=from_body25(p, "body25b"), left_hand=p.left_hand, right_hand=p.right_hand,
-                                  face=p.face) for p in people]
+                                  face=p.face) for p in people]  # landmarks written into the body
         return openpose_dict(people)
     out = []
     for p in people:
@@ -336,5 +348,5 @@ def write_keypoints(path: str | os.PathLike, people: Keypoints2D | list[Keypoint
         handle.write(text + "\n")
 
 
-__all__ = ["FORMATS", "POINTS", "detect_format", "from_body25", "keypoints_dict", "openpose_body_layout",
+__all__ = ["FORMATS", "LANDMARKS", "POINTS", "detect_format", "from_body25", "keypoints_dict", "openpose_body_layout",
            "read_keypoints", "read_people", "to_body25", "write_keypoints"]

@@ -65,6 +65,10 @@ class Keypoints2D:
         path: the file read from (None if built in memory).
         person_index: index in the file's ``people`` list (None if built in memory).
         gender: ``gender_gt`` or ``gender_pd`` if the file gives one.
+        landmarks: points of the file's format that BODY_25 lacks (``io.keypoint_formats``:
+            MPII's and BODY_25B's ``HeadTop`` and ``UpperNeck``), name -> (3,) (x px, y px,
+            confidence); the fit's E_J uses them as the body model's own landmarks
+            (``body/landmarks.py``).  Empty for OpenPose BODY_25.
     """
 
     body: np.ndarray = field(default_factory=_zeros(25))
@@ -74,6 +78,7 @@ class Keypoints2D:
     path: str | None = None
     person_index: int | None = None
     gender: str | None = None
+    landmarks: dict = field(default_factory=dict)
 
     @property
     def body_confidence(self) -> float:
