@@ -22,7 +22,12 @@ prox mode (the product's mode: scene contact and non-penetration), default sched
 the landmarks (``test_formats_fit_like_body25_prox``), V2V to the BODY_25 fit, frames 1 / 2:
 BODY_25B 11.6 / 9.5, COCO-WholeBody 11.6 / 2.5, COCO-17 10.5 / 8.1 mm -- issue #19's
 acceptance 3 (15 mm) holds literally for these; MPII-16 43.5 / 10.4 mm over every vertex,
-12.7 / 4.1 mm outside the head and feet.  MPII's head cannot hold: its only head points
+12.7 / 4.1 mm outside the head and feet.  COCO-WholeBody's points are exactly BODY_25B's
+without HeadTop / UpperNeck, so its 11.6 / 2.5 mm is BODY_25B's on the BODY_25 points alone.
+The landmark numbers are those of this test's noise draw (seed 5): over six other draws of
+the two landmarks' 3 px noise BODY_25B spans 7-43 / 15-50 mm and MPII-16 outside the head
+and feet 17-107 / 3-38 mm (every vertex 24-107 / 9-50 mm) -- the spread of the fit itself,
+below.  MPII's head cannot hold: its only head points
 (HeadTop, UpperNeck) lie on the head's long axis, so the head's turn about that axis and its
 tilt toward the camera are not observed; on frame 1 the head ends 45 deg from the BODY_25
 fit's (33 deg about its long axis), 103 mm head V2V, and the head is 30 % of ANNY's vertices.
@@ -210,10 +215,10 @@ def test_formats_fit_like_body25_prox(datasets, model, prox_fits, fmt):
                                         for a, b, c, e, f, g, h in rows))
     rows = np.array(rows)
     if fmt == "mpii16":
-        assert rows[:, 1].max() < 15.0  # the body outside the head and feet
+        assert rows[:, 1].max() < 15.0  # the body outside the head and feet (this noise draw: docstring)
         assert rows[:, 0].max() < 50.0  # the head's turn about its own axis is not observed (docstring)
     else:  # acceptance 3 of issue #19, literally: every vertex within 15 mm of the BODY_25 fit
-        assert rows[:, 0].max() < 15.0
+        assert rows[:, 0].max() < 15.0  # (BODY_25B: this noise draw of its landmarks, docstring)
     # Against the ground truth: the observed parts no worse than the BODY_25 fit's, beyond the
     # fit's own spread (10 mm); MPII's whole body pays for its unobserved head turn (docstring).
     assert np.all(rows[:, 5] < rows[:, 6] + 10.0)
