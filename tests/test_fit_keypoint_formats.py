@@ -14,9 +14,10 @@ the BODY_25 fit, frames 1 / 2): BODY_25B and COCO-WholeBody 1.1 / 2.6 mm; COCO-1
 along the camera ray is weakly determined and moves with the observed point set (frame 1:
 centroid depth -63 mm for COCO-17, -130 mm for MPII-16).  With the landmarks, rgb moves
 further (BODY_25B 19.0 / 31.2, MPII-16 329.6 / 12.1 mm) -- yet closer to the truth on
-average: over 12 frames of seeds 11-12 (default schedule) V2V to the ground truth falls from
-208 to 169 mm for BODY_25B (BODY_25: 218) and from 302 to 263 mm for MPII-16; per frame it is a
-coin flip (MPII frame 1 here: 297 -> 451 mm), hence no rgb assertion with the landmarks.
+average: over 12 frames of seeds 11-12 (default schedule; three draws of the landmarks'
+noise) mean V2V to the ground truth falls from 208 to 169 / 173 / 176 mm for BODY_25B
+(BODY_25: 218) and from 302 to 263 / 256 / 282 mm for MPII-16; per frame it is a coin flip
+(MPII frame 1 here: 297 -> 451 mm), hence no rgb assertion with the landmarks.
 
 prox mode (the product's mode: scene contact and non-penetration), default schedule, with
 the landmarks (``test_formats_fit_like_body25_prox``), V2V to the BODY_25 fit, frames 1 / 2:
@@ -34,7 +35,8 @@ fit's (33 deg about its long axis), 103 mm head V2V, and the head is 30 % of ANN
 Against the ground truth MPII's observed parts are within 8 mm of the BODY_25 fit's
 (228.6 vs 221.4, 35.9 vs 34.5 mm); its whole body pays 39 mm for the head on frame 1.
 
-What sets the floor (18 prox frames of seeds 11-13, 6 frames each, default schedule):
+What sets the floor (18 prox frames: make_synthetic --quick --frames 6, seeds 11-13 -- not
+this test's 2-frame set --, default schedule):
 BODY_25B without its landmarks differs from BODY_25 only in MidHip (the hip midpoint instead
 of the detected pelvis, 1-10 px) yet lands > 15 mm from the BODY_25 fit on 5 of 18 frames
 (median 7.7, max 160 mm): a few pixels switch the fit between local minima -- seed 11 frame 1:
@@ -42,9 +44,11 @@ body stages within 8 mm, then the scene stage's contact term (E_C) pulls one han
 different surface (arm 335 mm, 4 mm with contact off); frame 3: an arm's depth side flips in
 the body-fine stage (the BODY_25B fit is the cheaper and is 45 mm from the truth vs 93).
 So "within 15 mm of the BODY_25 fit" is a per-frame guarantee no format with different
-observations can give; the landmarks trade closeness to the BODY_25 fit (BODY_25B median
-7.7 -> 20.5 mm) for closeness to the truth (mean V2V 116.3 -> 109.4 mm, BODY_25 115.6;
-MPII-16 135.8 -> 126.6 mm, median V2V to the BODY_25 fit 42.7 -> 39.7 mm).
+observations can give.  The landmarks trade closeness to the BODY_25 fit (BODY_25B median
+7.7 -> 21 mm) for closeness to the truth: over the 18 frames and three noise draws, mean V2V
+to the ground truth 116.3 -> 109.4 / 111.4 / 113.4 mm for BODY_25B (BODY_25: 115.6); for
+MPII-16 135.8 -> 126.6 / 142.2 / 129.7 mm, within the fit's spread (no consistent gain in
+prox mode: the head points fix the head's height and tilt in the image, not its turn).
 """
 
 from __future__ import annotations
