@@ -231,6 +231,23 @@ def test_camera_must_be_near_its_scene(ds):
     assert "Lab.json" in message and "sdf" in message  # names where the box came from
 
 
+def test_upside_down_camera_names_the_file(ds):
+    """A camera looking along +y of a z-up scan: upright (image down = -z) and looking straight
+    down pass; the same camera rolled 180 deg about its optical axis is refused."""
+    path = ds.cam2world_path("Lab")
+    upright = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # columns: x_C, y_C, z_C in W
+    roll = np.diag([-1.0, -1.0, 1.0])  # 180 deg about the optical axis z_C
+    down = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])  # z_C = -z_W, image down = -y_W
+    for R, ok in ((upright, True), (down, True), (upright @ roll, False)):
+        X = np.eye(4)
+        X[:3, :3], X[:3, 3] = R, [0.5, -1.0, 1.2]
+        write_cam2world(path, X)
+        if ok:
+            assert np.allclose(ProxDataset(ds.root).camera("Lab").X_WC[:3, :3], R)
+        else:
+            _raises(InputError, path, ProxDataset(ds.root).camera, "Lab", match="upside-down camera")
+
+
 def test_camera_box_from_the_mesh_without_sdf(ds):
     (ds.root / "sdf" / "Lab.json").unlink()
     mesh_path = ds.scene_mesh_path("Lab")

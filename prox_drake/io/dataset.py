@@ -212,7 +212,7 @@ class ProxDataset:
             InputError naming Color.json if its intrinsics do not fit the colour image size
             (focal lengths 0.1x..20x the longer side, principal point inside), naming the
             cam2world file if it is not a rigid transform in metres or puts the camera more
-            than 3 m outside the scene's box (:meth:`scene_box`).
+            than 3 m outside the scene's box (:meth:`scene_box`), or holds an upside-down camera.
         """
         color = self.calibration("Color")
         (width, height), size_source = self._image_size_and_source(scene)
@@ -221,6 +221,7 @@ class ProxDataset:
                                       self.calibration_path("Color"), size_source)
         path = self.cam2world_path(scene)
         X_WC = read_cam2world(path)
+        validate.check_camera_upright(X_WC, path)
         box = self.scene_box(scene)
         if box is not None:
             validate.check_camera_near_scene(X_WC[:3, 3], box[0], box[1], path, box[2])

@@ -32,7 +32,8 @@ Bounds and why:
   a translation below ``MAX_TRANSLATION_M`` (1 km, far beyond any scanned room; catches
   millimetre files: a camera 2 m away in mm is 2,000 "m"); and, when the scene's extent is
   known, the camera within ``CAMERA_SCENE_MARGIN_M`` (3 m) of the scan's box: a Kinect
-  sees 0.5-4.5 m, so a camera farther outside the scan cannot see a person inside it.
+  sees 0.5-4.5 m, so a camera farther outside the scan cannot see a person inside it; and
+  not upside down in the scan's z-up frame (:func:`check_camera_upright`).
 
 Not rejected: keypoints "upside down" (head below the ankles in the image).  Handstands,
 people lying on a bed with the head towards the camera's bottom edge, or bending down to
@@ -60,6 +61,8 @@ MAX_CONFIDENCE = 2.0
 RIGID_TOL = 1e-3  # |R^T R - I|, loose enough for matrices printed with ~6 digits
 MAX_TRANSLATION_M = 1000.0
 CAMERA_SCENE_MARGIN_M = 3.0
+# sin(30 deg): how far above the horizon a camera's image-down axis may point (check_camera_upright).
+CAMERA_ROLL_UP_SIN = 0.5
 # A device's colour and depth cameras are centimetres apart; 10 m is generous.
 MAX_EXTRINSIC_TRANSLATION_M = 10.0
 # Real distortion coefficients are O(0.1-10) (rational models reach tens); 1e4 stops garbage.
@@ -209,6 +212,24 @@ def check_cam2world(X: np.ndarray, path=None) -> np.ndarray:
             f"(> {MAX_TRANSLATION_M:g} m; units must be metres)"
         )
     return X
+
+
+def check_camera_upright(X_WC: np.ndarray, path=None, up_W=(0.0, 0.0, 1.0)) -> None:
+    """The camera's image-down axis (+y of C) must not point up in W (``up_W``, z for PROX).
+
+    A camera on a tripod or a wall mount sees the room upright or rolled to portrait (image
+    down horizontal at most); one whose image-down axis points more than
+    ``CAMERA_ROLL_UP_SIN`` (30 deg) above the horizon is upside down in the scan's frame,
+    which is what a cam2world with a 180 deg roll (a flipped axis convention) gives: the fit
+    then explains a standing person as one lying or on their head.  A camera looking
+    straight down has image-down horizontal and passes.
+    """
+    y_W = np.asarray(X_WC, dtype=float)[:3, 1]
+    up = np.asarray(up_W, dtype=float) / np.linalg.norm(up_W)
+    if float(y_W @ up) > CAMERA_ROLL_UP_SIN:
+        deg = float(np.degrees(np.arcsin(np.clip(y_W @ up, -1.0, 1.0))))
+        raise InputError(path, f"cam2world holds an upside-down camera: its image-down axis points {deg:.0f} deg "
+                               "above the horizon of the scan (z up); a rolled or flipped camera axis convention?")
 
 
 def check_camera_near_scene(p_WC: np.ndarray, lo: np.ndarray, hi: np.ndarray, path=None, bounds_source=None) -> None:
