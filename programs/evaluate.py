@@ -25,6 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a checkout
 
+from prox_drake.cli import EXIT_CODES_EPILOG, run_main  # noqa: E402
 from prox_drake.cli_config import parse_args  # noqa: E402
 from prox_drake.errors import InputError  # noqa: E402
 from prox_drake.eval.evaluation import evaluate, markdown_table  # noqa: E402
@@ -45,7 +46,7 @@ def dataset_from_results(results: list[Path]) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog="\n\n".join(__doc__.split("\n\n")[1:]),
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog="\n\n".join(__doc__.split("\n\n")[1:] + [EXIT_CODES_EPILOG]),
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--results", required=True, action="extend", nargs="+", type=Path,
                         help="results folder(s); repeatable")
@@ -60,37 +61,36 @@ def main(argv: list[str] | None = None) -> int:
                         help="physical metrics only, even where the dataset has ground truth")
     parser.add_argument("--fps", type=float, default=30.0,
                         help="frame rate of the recordings when frame names carry no timestamps (default 30)")
-    args = parse_args(parser, argv)  # with --config FILE
-    try:
-        names = args.method or [p.name for p in args.results]
-        if len(names) != len(args.results):
-            raise InputError(None, f"{len(names)} --method names for {len(args.results)} --results folders")
-        if len(set(names)) != len(names):
-            raise InputError(None, f"method names must be distinct, got {names}")
-        for folder in args.results:
-            if not folder.is_dir():
-                raise InputError(folder, "results folder not found")
-        dataset = args.dataset
-        if dataset is None:
-            try:
-                dataset = dataset_from_results(args.results)
-            except InputError:
-                if not args.no_scene:  # the scene metrics need it; jitter alone does not
-                    raise
-        if dataset is not None and not dataset.is_dir():
-            raise InputError(dataset, "dataset folder not found")
-        report = evaluate(dataset, dict(zip(names, args.results)), use_scene=not args.no_scene, fps=args.fps,
-                          ground_truth=False if args.no_ground_truth else None)
-        if args.json is not None:
-            atomic_write_json(args.json, report)
-        plots = []
-        if args.plots is not None:
-            from prox_drake.eval.plots import write_plots
+    return run_main(lambda: _run(parse_args(parser, argv)))  # parse_args: with --config FILE
 
-            plots = write_plots(report, args.plots)
-    except (InputError, OSError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+
+def _run(args) -> int:
+    names = args.method or [p.name for p in args.results]
+    if len(names) != len(args.results):
+        raise InputError(None, f"{len(names)} --method names for {len(args.results)} --results folders")
+    if len(set(names)) != len(names):
+        raise InputError(None, f"method names must be distinct, got {names}")
+    for folder in args.results:
+        if not folder.is_dir():
+            raise InputError(folder, "results folder not found")
+    dataset = args.dataset
+    if dataset is None:
+        try:
+            dataset = dataset_from_results(args.results)
+        except InputError:
+            if not args.no_scene:  # the scene metrics need it; jitter alone does not
+                raise
+    if dataset is not None and not dataset.is_dir():
+        raise InputError(dataset, "dataset folder not found")
+    report = evaluate(dataset, dict(zip(names, args.results)), use_scene=not args.no_scene, fps=args.fps,
+                      ground_truth=False if args.no_ground_truth else None)
+    if args.json is not None:
+        atomic_write_json(args.json, report)
+    plots = []
+    if args.plots is not None:
+        from prox_drake.eval.plots import write_plots
+
+        plots = write_plots(report, args.plots)
     if not any(m["ground_truth"] for m in report["methods"].values()):
         print(f"no ground truth{f' in {dataset}' if dataset else ''}: physical metrics only")
     print(markdown_table(report))

@@ -13,14 +13,22 @@ Examples:
 
 Results go to OUT/<recording>/results/<frame>/000.npz (+ meshes/<frame>/000.ply) with the run
 configuration in OUT/<recording>/config.json; frames already written are skipped unless
---overwrite.  A bad frame is reported and skipped.  A rerun into a folder whose results were
-fitted with a different configuration is refused unless --overwrite.
+--overwrite.  A frame that fails (bad input, an error in the fit, an implausible result) is
+reported with its reason, gets OUT/<recording>/results/<frame>/000.failed.json instead of a
+result, and the run goes on; reruns skip it unless --retry-failed.  Per-frame status:
+OUT/<recording>/run_manifest.json.  One run per output recording folder at a time (a second
+one is refused).  A rerun into a folder whose results were fitted with a different
+configuration is refused unless --overwrite.
 
 --config FILE.yaml (or .json) gives options (top-level keys: dataset, recording, mode, frames, ...)
 and the full per-frame / sequence settings (sections fit: FitConfig, sequence: SequenceConfig);
 command-line flags override it.  Presets per mode are in configs/; a run's config.json replays it:
     python programs/fit.py --config configs/proxd.yaml --dataset DIR --recording REC --out OUT
     python programs/fit.py --config OUT/REC/config.json --out OUT2
+
+Exit status: 0 all selected frames done; 1 some frames failed (now or in an earlier run, not
+retried); 2 bad usage or input, or an OS error such as an unwritable or full --out (one line
+'error: ...'); 130 interrupted.
 """
 
 from __future__ import annotations
@@ -58,6 +66,8 @@ def parse_args(argv=None):
                    help="keypoint files' format, mapped onto BODY_25 (default auto: detected per file; OpenPose "
                         "BODY_25 / BODY_25B, COCO-17 / COCO-WholeBody / MPII-16 as COCO results or MMPose JSON)")
     p.add_argument("--overwrite", action="store_true", help="refit frames that already have results")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="refit frames that failed in an earlier run, and results whose solver did not succeed")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--sequence", action="store_true",
                    help="fit each recording as a sequence (windows solved by Gauss-Newton; --solver then picks "
@@ -79,47 +89,60 @@ def parse_args(argv=None):
 
 
 def main(argv=None) -> int:
-    args = parse_args(argv)
+    from prox_drake.cli import run_main
+
+    return run_main(lambda: _run(parse_args(argv), argv))  # a bad --config file is an error line too
+
+
+def _run(args, argv) -> int:
     from prox_drake.body import load_body_model
-    from prox_drake.fit.run import fit_recording
+    from prox_drake.fit.run import fit_recording, select_frames
     from prox_drake.io import ProxDataset
 
-    try:
-        dataset = ProxDataset(args.dataset, keypoint_format=args.keypoint_format)
-        recordings = dataset.recordings() if args.recording == ["all"] else args.recording
-        unknown = [r for r in recordings if r not in dataset.recordings()]
-        if unknown:
-            raise InputError(args.dataset, f"no recording named {', '.join(unknown)}")
-        model = load_body_model(args.body, model_path=args.model_path)
-        config = section(args, "fit", FitConfig, {"mode": "mode", "solver.name": "solver",
-                                                  "penetration": "penetration", "self_penetration": "self_penetration"})
-        failed = 0
+    dataset = ProxDataset(args.dataset, keypoint_format=args.keypoint_format)
+    recordings = dataset.recordings() if args.recording == ["all"] else args.recording
+    unknown = [r for r in recordings if r not in dataset.recordings()]
+    if unknown:
+        raise InputError(args.dataset, f"no recording named {', '.join(unknown)}")
+    if not recordings:
+        raise InputError(args.dataset, "no recordings (neither recordings/ nor keypoints/ has a folder)")
+    if args.out.exists() and not args.out.is_dir():
+        raise InputError(args.out, "--out is not a folder")
+    for rec in recordings:  # a bad --frames or frame name is an error before anything is loaded or fitted
+        select_frames(dataset.frames(rec), args.frames)
+    model = load_body_model(args.body, model_path=args.model_path)
+    config = section(args, "fit", FitConfig, {"mode": "mode", "solver.name": "solver",
+                                              "penetration": "penetration", "self_penetration": "self_penetration"})
+    header = {"argv": list(sys.argv if argv is None else argv)}
+    failed = 0
+    if args.sequence:
+        from prox_drake.fit.run_sequence import fit_recording_sequence
+        from prox_drake.fit.sequence import SequenceConfig
+
+        def tracks(text):
+            return tuple(t.strip() for t in text.split(",") if t.strip() not in ("", "none"))
+
+        seq_config = section(args, "sequence", SequenceConfig, {
+            "window": "window", "overlap": "overlap", "iterations": "iterations", "fps": "fps",
+            "track_candidates": ("track_candidates", tracks)}, frame=config)
+    for rec in recordings:
         if args.sequence:
-            from prox_drake.fit.run_sequence import fit_recording_sequence
-            from prox_drake.fit.sequence import SequenceConfig
-
-            def tracks(text):
-                return tuple(t.strip() for t in text.split(",") if t.strip() not in ("", "none"))
-
-            seq_config = section(args, "sequence", SequenceConfig, {
-                "window": "window", "overlap": "overlap", "iterations": "iterations", "fps": "fps",
-                "track_candidates": ("track_candidates", tracks)}, frame=config)
-        for rec in recordings:
-            if args.sequence:
-                summary = fit_recording_sequence(dataset, rec, model, seq_config, args.out, frames=args.frames,
-                                                 overwrite=args.overwrite, progress=not args.quiet,
-                                                 init_results=args.init_results)
-            else:
-                summary = fit_recording(dataset, rec, model, config, args.out, frames=args.frames,
-                                        overwrite=args.overwrite, progress=not args.quiet)
-            print(summary.line())
-            for frame, why in summary.failed:
-                print(f"  failed {frame}: {why}")
-            failed += len(summary.failed)
-    except (InputError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+            summary = fit_recording_sequence(dataset, rec, model, seq_config, args.out, frames=args.frames,
+                                             overwrite=args.overwrite, progress=not args.quiet,
+                                             init_results=args.init_results, retry_failed=args.retry_failed,
+                                             header=header)
+        else:
+            summary = fit_recording(dataset, rec, model, config, args.out, frames=args.frames,
+                                    overwrite=args.overwrite, progress=not args.quiet,
+                                    retry_failed=args.retry_failed, header=header)
+        print(summary.line())
+        for frame, why in summary.failed:
+            print(f"  failed {frame}: {why}")
+        if summary.failed_before:
+            print(f"  {len(summary.failed_before)} frame(s) failed in an earlier run (--retry-failed refits them; "
+                  f"reasons in {args.out / rec / 'run_manifest.json'})")
+        failed += len(summary.failed) + len(summary.failed_before)
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

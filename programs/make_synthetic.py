@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from prox_drake.cli import EXIT_CODES_EPILOG, run_main
 from prox_drake.cli_config import given, parse_args
 from prox_drake.io.keypoint_formats import FORMATS as KEYPOINT_FORMATS
 from prox_drake.synth.generate import SCENE_KINDS, SEQUENCE_KINDS, SynthConfig, dumps, generate
@@ -32,7 +33,8 @@ def _list(text: str, allowed: tuple) -> tuple:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog=EXIT_CODES_EPILOG)
     ap.add_argument("--out", required=True, type=Path, help="output dataset folder")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--scenes", type=lambda t: _list(t, SCENE_KINDS), default=SCENE_KINDS,
@@ -52,7 +54,12 @@ def main(argv=None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--keypoint-format", choices=KEYPOINT_FORMATS, default="body25",
                     help="keypoint files' format (default OpenPose BODY_25; others drop what they lack)")
-    args = parse_args(ap, argv)  # with --config FILE
+    return run_main(lambda: _run(ap, parse_args(ap, argv)))  # parse_args: with --config FILE
+
+
+def _run(ap, args) -> int:
+    if args.frames < 0 or args.sequence_frames < 1 or args.workers < 1:
+        ap.error("--frames must be >= 0, --sequence-frames and --workers >= 1")
     noise = NoiseConfig(sigma_px=args.keypoint_sigma)
     if args.quick:
         over = {k: getattr(args, k) for k in ("scenes", "frames", "sequences", "sequence_frames", "sdf_dim", "image_scale")

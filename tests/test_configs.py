@@ -416,11 +416,14 @@ def test_fit_replays_a_sequence_run(dataset, tmp_path):
                      " track_candidates: [], keypoint_accel: 2e5}\n")
     out, out2 = tmp_path / "out", tmp_path / "replay"
     run = _run("fit.py", "--config", cfg, "--out", out)
-    assert run.returncode == 0 and "2 fitted" in run.stdout and "windows: 1 fitted" in run.stdout, run.stderr
+    # Frame 2 of this "still" recording is an unrelated pose: the 2-iteration window leaves it
+    # ~3,400 px off its detection, which the plausibility checks fail (issue #20): exit 1.
+    assert run.returncode == 1 and "1 fitted" in run.stdout and "1 failed" in run.stdout, run.stdout + run.stderr
+    assert "windows: 1 fitted" in run.stdout and "implausible result" in run.stdout
     record = json.loads((out / rec / "config.json").read_text())
     assert record["sequence"]["keypoint_accel"] == 2e5 and "frame" not in record["sequence"]
     replay = _run("fit.py", "--config", out / rec / "config.json", "--out", out2, "--quiet")
-    assert replay.returncode == 0 and "2 fitted" in replay.stdout, replay.stderr
+    assert replay.returncode == 1 and "1 fitted" in replay.stdout, replay.stdout + replay.stderr
     first, second = _arrays(out, rec), _arrays(out2, rec)
     assert first.keys() == second.keys()
     for key, value in first.items():

@@ -41,6 +41,7 @@ from prox_drake.io import images, validate
 from prox_drake.io.calibration import CameraCalibration, read_calibration, read_cam2world
 from prox_drake.io.jsonio import load_json
 from prox_drake.io.keypoints import Keypoints2D, read_openpose_people, select_person
+from prox_drake.io.results import check_frame_name
 
 KEYPOINT_SUFFIX = "_keypoints.json"
 DEFAULT_IMAGE_SIZE = (1920, 1080)
@@ -194,11 +195,11 @@ class ProxDataset:
         kp_dir = self.root / "keypoints" / rec
         names = sorted(p.name[: -len(KEYPOINT_SUFFIX)] for p in kp_dir.glob(f"*{KEYPOINT_SUFFIX}"))
         if names:
-            return names
+            return [check_frame_name(n, kp_dir / f"{n}{KEYPOINT_SUFFIX}") for n in names]
         color_dir = self.recording_dir(rec) / "Color"
         names = sorted(p.stem for p in color_dir.glob("*.jpg"))
         if names:
-            return names
+            return [check_frame_name(n, color_dir / f"{n}.jpg") for n in names]
         raise InputError(kp_dir, f"recording {rec!r} has no frames (no keypoints/{rec}/*{KEYPOINT_SUFFIX}, no recordings/{rec}/Color/*.jpg)")
 
     # -- camera ---------------------------------------------------------------------------
@@ -266,7 +267,7 @@ class ProxDataset:
             InputError naming Color.json if its intrinsics do not fit the colour image size
             (focal lengths 0.1x..20x the longer side, principal point inside), naming the
             cam2world file if it is not a rigid transform in metres or puts the camera more
-            than 3 m outside the scene's box (:meth:`scene_box`).
+            than 3 m outside the scene's box (:meth:`scene_box`), or holds an upside-down camera.
         """
         color = self.calibration("Color")
         (width, height), size_source = self._image_size_and_source(scene)
@@ -275,6 +276,7 @@ class ProxDataset:
                                       self.calibration_path("Color"), size_source)
         path = self.cam2world_path(scene)
         X_WC = read_cam2world(path)
+        validate.check_camera_upright(X_WC, path)
         box = self.scene_box(scene)
         if box is not None:
             validate.check_camera_near_scene(X_WC[:3, 3], box[0], box[1], path, box[2])
