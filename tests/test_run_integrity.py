@@ -542,11 +542,11 @@ def test_sequence_window_exception_fails_its_frames_only(ds, tmp_path, monkeypat
     from prox_drake.fit import run_sequence as rs
     from prox_drake.fit.sequence import SequenceConfig
 
-    def seed(model_, data, cfg, init, previous):
+    def seed(model_, data, cfg, init, previous, times=None):
         return [_gt_params(model, ds, next(f for f in ds.frames if d is not None and f in d.name)) if d is not None
                 else model.rest_params() for d in data]
 
-    def fit_window(model_, data, seed_, cfg, pinned=None, shape=None, tracked=None):
+    def fit_window(model_, data, seed_, cfg, pinned=None, shape=None, tracked=None, times=None):
         if any(d is not None and ds.frames[0] in d.name for d in data):
             raise np.linalg.LinAlgError("injected singular matrix")
         report = SimpleNamespace(solver="gn", status="converged", success=True, iterations=3, time=0.1, cost_terms={},

@@ -329,9 +329,10 @@ def _fit_window(dataset, rec, model, config, out, names, window, k, camera, scen
     if init_results is not None:
         init = [_read_params(model, init_results, rec, f) for f in names[s:e]]
     times = frame_times(names, config.fps)[s:e]  # seconds: the names' timestamps, else number / fps
-    seed = seed_window(model, data, config, init, previous, times)
-    tracked = tracked_seeds(model, data, config, init, pinned, None if backward is None else backward[s:e], times)
-    params, report = fit_window_candidates(model, data, seed, config, pinned, shape, tracked, times)
+    seed = seed_window(model, data, config, init, previous, times=times)
+    tracked = tracked_seeds(model, data, config, init, pinned, None if backward is None else backward[s:e],
+                            times=times)
+    params, report = fit_window_candidates(model, data, seed, config, pinned, shape, tracked, times=times)
     if shape is None:
         shape = params[0].shape.copy()
     return params, report, loaded, shape
