@@ -168,3 +168,5 @@ fit:
     - ['R_Knee', 'yz', 10.0]
   contact_average: 'valid'  # E_C mean over 'valid' vertices (PROX) or 'all'
   contact_max_distance: 0.1  # E_C band (m): farther contact vertices are not valid
+  exact_check: true  # scene modes: check the answer on the scan's exact distance, add its rows, re-solve
+  exact_limit: 0.01  # m: deeper than this inside the scan after the exact rounds is infeasible

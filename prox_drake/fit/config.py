@@ -169,6 +169,15 @@ class FitConfig:
             varus/valgus a few degrees, twist 0 when extended), and BODY_25's shoulder and
             elbow keypoints cannot tell girdle from upper arm, nor a hinge from a twisted ball
             joint.  Measured in benchmarks/RESULTS.md (priors table).
+        exact_check: scene modes with hard non-penetration: once a scene stage's active set
+            has converged on the grid, every skin vertex's exact signed distance to the scan
+            (``Scene.exact``: closest point on the mesh, PROX Eq. 6 sign) is checked; vertices
+            deeper than ``penetration_tolerance`` + 1 mm on the scan get rows on the exact
+            distance and the stage is re-solved (at most ``frame.EXACT_ROUNDS`` times).  The
+            final answer's deepest exact penetration is reported (``FrameFit.exact``).
+        exact_limit: metres: a result deeper than this inside the scan after the exact rounds
+            is reported infeasible (success False, the reason in its status); issue #17's
+            acceptance bound, 1 cm.
     """
 
     mode: str = "prox"
@@ -207,6 +216,8 @@ class FitConfig:
     pose_prior_stiffness: tuple[tuple[str, str, float], ...] = STIFF_JOINTS
     contact_average: str = "valid"
     contact_max_distance: float = 0.10
+    exact_check: bool = True
+    exact_limit: float = 0.01
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -220,6 +231,8 @@ class FitConfig:
             raise ValueError(f"init_depth must be 'least_foreshortened' or 'sides', got {self.init_depth!r}")
         if self.contact_average not in ("valid", "all"):
             raise ValueError(f"contact_average must be 'valid' or 'all', got {self.contact_average!r}")
+        if not (self.exact_limit >= 0.0):
+            raise ValueError(f"exact_limit must be >= 0 metres, got {self.exact_limit!r}")
         if self.shape_prior not in ("population", "gaussian"):
             raise ValueError(f"shape_prior must be 'population' or 'gaussian', got {self.shape_prior!r}")
 

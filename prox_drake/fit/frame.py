@@ -63,8 +63,10 @@ class FrameFit:
 
     Attributes:
         params: fitted BodyParams; stages: per-stage SolveReports (with ``stage`` names);
-        time: total wall seconds; success: every stage's solver reported success and the
-        last stage is feasible; orientation: which initial orientation won.
+        time: total wall seconds; success: every stage's solver reported success, the
+        last stage is feasible, and (scene modes with ``exact_check``) no skin vertex is deeper
+        than ``exact_limit`` inside the scan; orientation: which initial orientation won;
+        exact: the final answer checked on the scan (``ScanCheck``), None without a scene.
     """
 
     params: BodyParams
@@ -73,6 +75,7 @@ class FrameFit:
     success: bool = False
     orientation: str = "front"
     limb_trials: list = field(default_factory=list)
+    exact: "ScanCheck | None" = None
 
     @property
     def iterations(self) -> int:
@@ -86,6 +89,7 @@ class FrameFit:
         return {
             "success": self.success, "time": self.time, "iterations": self.iterations,
             "orientation": self.orientation, "max_violation": self.max_violation,
+            "exact_max_penetration": None if self.exact is None else self.exact.depth,
             "limb_trials": [f"{t.side} {t.flip}: {t.cost:.1f} vs {t.base_cost:.1f}{' (kept)' if t.kept else ''}"
                             for t in self.limb_trials],
             "stages": [{"stage": n, "solver": r.solver, "status": r.status, "success": r.success,
@@ -394,6 +398,8 @@ def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: Fi
             pen = T.Penetration(sdf, ctx["pen_points"], tolerance=config.penetration_tolerance)
             if config.penetration == "constraint":
                 constraints.append(pen)
+                if ctx.get("scan_points") is not None:  # rows the grid misjudged (ActiveSet)
+                    constraints.append(scan_rows(model, state, data.scene, ctx["scan_points"], config))
             else:
                 pen.weight = config.penalty_weight
                 costs.append(pen)
@@ -477,9 +483,14 @@ def scene_depth_search(model, params, data: FrameData, config: FitConfig, ctx: d
     return out
 
 
-def _screened_penetration_points(model, params, sdf, candidates, config, extra=()):
-    """Vertex ids that get a non-penetration row: candidates within ``screen_distance`` of the
-    scene (or inside it), plus any ``extra`` ids found penetrating after a solve."""
+def _screened_penetration_points(model, params, sdf, candidates, config, extra=(), exclude=()):
+    """Vertex ids that get a non-penetration row on the grid: candidates within
+    ``screen_distance`` of the scene (or inside it), plus any ``extra`` ids found penetrating
+    after a solve, less the ``exclude`` ids (vertices whose row is on the scan: ``ActiveSet``)."""
+    if len(exclude):
+        keep = ~np.isin(candidates, exclude)
+        candidates = candidates[keep] if keep.any() else candidates
+        extra = np.setdiff1d(extra, exclude)
     v = model.forward(params, vertex_ids=candidates).vertices
     d = sdf.query(v)
     ids = candidates[d < config.screen_distance]
@@ -488,6 +499,129 @@ def _screened_penetration_points(model, params, sdf, candidates, config, extra=(
     if len(ids) == 0:
         ids = candidates[np.argsort(d)[:10]]
     return model.vertex_points(ids)
+
+
+# ----------------------------------------------------------------------------- active set
+ACTIVE_SLACK = 1e-3  # m beyond penetration_tolerance before a vertex counts as penetrating
+EXACT_ROUNDS = 2  # re-solves a stage (or window) may spend on rows the grid misjudged
+# Form of the rows of misjudged vertices (``scan_rows``): "correction" (default: the grid plus
+# the offset exact - grid frozen at the round's start, with the grid's smooth gradient) or
+# "exact" (the scan's signed distance and its exact gradient).  Measured on a seated body sunk
+# 3 cm into an 8 cm slab on a 16^3 grid (benchmarks/RESULTS.md, "Exact check on the scan"):
+# "correction" converged in one exact round to 3.3 mm on the scan; "exact" stalled at 39.7 mm,
+# since inside a thin part the exact gradient flips across its medial surface (rows of
+# neighbouring vertices push opposite ways, and the distance is not differentiable there).
+SCAN_ROWS = "correction"
+
+
+@dataclass
+class ScanCheck:
+    """Exact signed distances of a body's skin vertices to the scan (``Scene.exact``).
+
+    Attributes:
+        depth: deepest penetration on the scan (m, >= 0) over every skin vertex.
+        deep: (n,) skin vertex ids deeper than ``penetration_tolerance`` + ``ACTIVE_SLACK``.
+        beyond: how many skin vertices are deeper than ``exact_limit``.
+        rounds: re-solves spent on rows from the exact check before this check.
+        time: seconds of the query.
+    """
+
+    depth: float
+    deep: np.ndarray
+    beyond: int
+    rounds: int = 0
+    time: float = 0.0
+
+    def infeasible(self, config: FitConfig) -> str | None:
+        """The reason when deeper than ``config.exact_limit`` inside the scan, else None."""
+        if self.depth <= config.exact_limit:
+            return None
+        return (f"infeasible: {self.beyond} vertices up to {1e3 * self.depth:.1f} mm inside the scan after "
+                f"{self.rounds} exact rounds")
+
+
+def scan_check(model: BodyModel, params: BodyParams, scene, config: FitConfig, rounds: int = 0) -> ScanCheck:
+    """Check every skin vertex of ``params`` against the scan's exact signed distance
+    (closest point on the mesh, PROX Eq. 6 pseudo-normal sign: ``scene.exact``)."""
+    t0 = time.perf_counter()
+    ids = model.surface_ids
+    d = scene.exact.query(model.forward(params, vertex_ids=ids).vertices)
+    deep = ids[d < -config.penetration_tolerance - ACTIVE_SLACK]
+    return ScanCheck(depth=float(max(-d.min(), 0.0)), deep=deep, beyond=int((d < -config.exact_limit).sum()),
+                     rounds=rounds, time=time.perf_counter() - t0)
+
+
+def scan_rows(model: BodyModel, state: FitState, scene, points, config: FitConfig) -> T.Penetration:
+    """Non-penetration rows of the vertices the grid misjudged (``points``), on the scan.
+
+    ``SCAN_ROWS == "exact"``: ``d_scan(v) >= -tol`` with the scan's exact signed distance and
+    its exact gradient (``PseudoNormalSDF.query``).  ``"correction"``: ``d_grid(v) + delta >=
+    -tol`` with ``delta = d_scan(v0) - d_grid(v0)`` frozen at the round's start ``v0`` (the
+    grid's gradient), written as a per-row tolerance ``tol + delta``.
+    """
+    tol = config.penetration_tolerance
+    if SCAN_ROWS == "exact":
+        return T.Penetration(scene.exact, points, tolerance=tol, name="penetration (scan)")
+    v0 = model.forward(state.base, vertex_ids=points.ids).vertices
+    delta = scene.exact.query(v0) - scene.sdf.query(v0)
+    return T.Penetration(scene.sdf, points, tolerance=tol + delta, name="penetration (scan)")
+
+
+@dataclass
+class ActiveSet:
+    """The non-penetration rows of one body across a stage's (or window's) active-set rounds.
+
+    After each solve ``update`` checks every skin vertex on the grid; vertices deeper than the
+    tolerance (+ ``ACTIVE_SLACK``) that had no row get one (``grid``).  Once the grid finds
+    none (or its rounds are spent), every skin vertex is checked on the scan itself
+    (``scan_check``); vertices the grid accepted but the scan puts deeper get rows on the scan
+    (``scan``, see ``scan_rows``) and replace their grid rows.  Shared by ``fit_frame``'s stages
+    and ``sequence.fit_window`` (one per frame).
+
+    Attributes:
+        grid: ids added to the grid rows; scan: ids with rows on the scan; exact_rounds:
+        re-solves triggered by the scan; check: the last ``ScanCheck`` (at the last solve).
+    """
+
+    grid: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    scan: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    exact_rounds: int = 0
+    check: ScanCheck | None = None
+
+    def scan_points(self, model: BodyModel):
+        """PointSet of the scan rows, or None."""
+        return model.vertex_points(self.scan) if len(self.scan) else None
+
+    def update(self, model: BodyModel, params: BodyParams, scene, config: FitConfig, rows: np.ndarray | None = None,
+               grid_round: bool = True, exact_rounds: int = 0) -> str | None:
+        """Add the rows ``params`` (the last solve) shows missing; which kind, or None.
+
+        Args:
+            rows: the grid rows the solve had (default: ``grid``); an offender already among
+                them is not added again.
+            grid_round: whether a grid round may still be spent.
+            exact_rounds: how many re-solves the scan may trigger in all (0: check only).
+
+        Returns "grid" or "scan" when rows were added (re-solve), None when the set is final.
+        """
+        rows = self.grid if rows is None else rows
+        surface = model.surface_ids
+        if grid_round:
+            d = scene.sdf.query(model.forward(params, vertex_ids=surface).vertices)
+            bad = surface[d < -config.penetration_tolerance - ACTIVE_SLACK]
+            new = np.setdiff1d(np.setdiff1d(bad, rows), self.scan)
+            if len(new):
+                self.grid = np.union1d(self.grid, new)
+                return "grid"
+        if not config.exact_check:
+            return None
+        self.check = scan_check(model, params, scene, config, self.exact_rounds)
+        new = np.setdiff1d(self.check.deep, self.scan)
+        if len(new) == 0 or self.exact_rounds >= exact_rounds:
+            return None
+        self.scan = np.union1d(self.scan, new)
+        self.exact_rounds += 1
+        return "scan"
 
 
 def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None,
@@ -544,7 +678,7 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
                                 max_iterations=config.depth_trial_iterations)
                 tried = []
                 for i, cand in enumerate(candidates):
-                    p, rep = _run_stage(model, cand, short, data, config, ctx, max_rounds=1)
+                    p, rep = _run_stage(model, cand, short, data, config, ctx, max_rounds=1, exact_rounds=0)
                     tried.append((sum(rep.cost_terms.values()) + MERIT_WEIGHT * rep.max_violation, i, p, rep))
                 _, i, params, rep = min(tried, key=lambda t: t[:2])
                 rep.status = f"{rep.status}; depth candidate {i + 1} of {len(candidates)} kept"
@@ -554,7 +688,7 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
                 if _max_penetration(model, params, data.scene.sdf, ctx["pen_candidates"]) > config.penetration_tolerance:
                     restore = Stage("scene entry", free_body=False, free_shape=False, scene=True, pose_prior=0.0,
                                     contact_weight=0.0, max_iterations=100, gn_iterations=30)
-                    params, rep = _run_stage(model, params, restore, data, config, ctx)
+                    params, rep = _run_stage(model, params, restore, data, config, ctx, exact_rounds=0)
                     reports.append((restore.name, rep))
         params, rep = _run_stage(model, params, stage, data, config, ctx)
         reports.append((stage.name, rep))
@@ -568,13 +702,17 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
         pol = replace(last, name=f"{last.name} polish ({polish})", max_iterations=config.solver.polish_iterations)
         # One round: the Gauss-Newton stage already found the active vertices.
         pol_params, rep = _run_stage(model, params, pol, data, config.with_(solver=replace(config.solver, name=polish)),
-                                     ctx, max_rounds=1)
+                                     ctx, max_rounds=1, exact_rounds=0)
         reports.append((pol.name, rep))
         feasible = rep.max_violation <= config.solver.feasibility * 10
         if feasible and last.scene and config.uses_scene and data.scene is not None and config.penetration != "off":
             # Its rows were the Gauss-Newton stage's active set: check every skin vertex.
             feasible = (_max_penetration(model, pol_params, data.scene.sdf, model.surface_ids)
-                        <= config.penetration_tolerance + 1e-3)
+                        <= config.penetration_tolerance + ACTIVE_SLACK)
+            if feasible and config.exact_check:  # and no deeper on the scan than Gauss-Newton's answer
+                before = getattr(solved[-1][1], "scan", None) or scan_check(model, params, data.scene, config)
+                rep.scan = scan_check(model, pol_params, data.scene, config, before.rounds)
+                feasible = rep.scan.depth <= max(before.depth, config.penetration_tolerance + ACTIVE_SLACK)
         if feasible:
             params = pol_params
             solved = reports
@@ -584,6 +722,14 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
     # A polish that stopped at its iteration limit still leaves a feasible, improved point.
     fit.success = (all(r.success for name, r in solved if "polish" not in name)
                    and final.max_violation <= config.solver.feasibility * 10)
+    if config.uses_scene and data.scene is not None and config.exact_check:
+        # The answer on the scan itself: never "success" deeper than exact_limit inside it.
+        fit.exact = getattr(final, "scan", None) or scan_check(model, params, data.scene, config)
+        reason = fit.exact.infeasible(config)
+        if reason is not None:
+            fit.success = False
+            final.status = f"{final.status}; {reason}"
+        fit.time = time.perf_counter() - t_start
     return fit
 
 
@@ -598,18 +744,29 @@ def _stage_cost(model, params, stage: Stage, data: FrameData, config: FitConfig,
     return total_cost(frame_blocks(state, costs, [], [])[0], layout.pack(params))[0]
 
 
-def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, ctx: dict, max_rounds: int = 5):
+def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, ctx: dict, max_rounds: int = 5,
+               exact_rounds: int | None = None):
+    """Solve one stage with active-set rounds (``ActiveSet``): at most ``max_rounds`` solves
+    for rows found on the grid, plus ``exact_rounds`` (default ``EXACT_ROUNDS`` when
+    ``config.exact_check``) for rows the grid misjudged on the scan.  The report carries the
+    last check on the scan as ``scan`` (None when not checked)."""
+    if exact_rounds is None:
+        exact_rounds = EXACT_ROUNDS if config.exact_check else 0
     layout = _stage_layout(model, stage)
     state = FitState(model, layout, params)
     scene_on = config.uses_scene and stage.scene and data.scene is not None
-    extra = np.zeros(0, dtype=int)
+    active = ActiveSet()
     t_stage = time.perf_counter()
     history: list = []  # every round's iterations, in order
-    for round_ in range(max_rounds):  # active-set rounds: add vertices found penetrating, re-solve
+    grid_rounds = 0
+    for round_ in range(max_rounds + exact_rounds):  # add vertices found penetrating, re-solve
+        ctx["scan_points"] = None
         if scene_on and config.penetration != "off":
             ctx["pen_points"] = _screened_penetration_points(model, params, data.scene.sdf, ctx["pen_candidates"],
-                                                             config, extra)
+                                                             config, active.grid, exclude=active.scan)
+            ctx["scan_points"] = active.scan_points(model)
         costs, constraints, linear = _stage_terms(model, state, layout, stage, data, config, ctx)
+        ctx["scan_points"] = None
         lb, ub = layout.bounds()
         x0 = np.clip(layout.pack(params), lb, ub)
         if config.solver.name == "lbfgs":
@@ -628,15 +785,16 @@ def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, 
         state = FitState(model, layout, params)
         if not scene_on or config.penetration != "constraint":
             break
-        # Check every skin vertex, not just the rows we had: add the deepest offenders.
-        v = model.forward(params, vertex_ids=model.surface_ids).vertices
-        d = data.scene.sdf.query(v)
-        bad = model.surface_ids[d < -config.penetration_tolerance - 1e-3]
-        new = np.setdiff1d(bad, ctx["pen_points"].ids)
-        if len(new) == 0:
+        # Check every skin vertex, not just the rows we had: on the grid, then on the scan.
+        added = active.update(model, params, data.scene, config, rows=ctx["pen_points"].ids,
+                              grid_round=grid_rounds < max_rounds - 1, exact_rounds=exact_rounds)
+        if added is None:
             break
-        extra = np.union1d(extra, new)
+        grid_rounds += added == "grid"
     report.time = time.perf_counter() - t_stage  # all rounds
     report.rounds = round_ + 1
     report.history = history
+    report.scan = active.check
+    if active.exact_rounds:
+        report.status = f"{report.status}; {active.exact_rounds} exact rounds ({len(active.scan)} rows on the scan)"
     return params, report

@@ -8,16 +8,17 @@ Sample positions of :class:`SDFGrid`: voxel corners (align_corners=True), see ``
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import trimesh
 
 from .mesh import load_scene_mesh, validate_mesh
 from .sdf import SDFGrid
+from .sign import PseudoNormalSDF
 from .surface import SceneSurface
 
-__all__ = ["Scene", "SDFGrid", "SceneSurface", "load_scene_mesh", "validate_mesh"]
+__all__ = ["PseudoNormalSDF", "Scene", "SDFGrid", "SceneSurface", "load_scene_mesh", "validate_mesh"]
 
 
 @dataclass
@@ -29,12 +30,23 @@ class Scene:
         mesh: the scan (W, metres).
         sdf: its signed distance grid.
         surface: exact closest-point queries on ``mesh``.
+        exact: the exact signed distance to ``mesh`` (:class:`PseudoNormalSDF`: closest point on
+            the scan, PROX Eq. 6 pseudo-normal sign, the values the grid was built from), built
+            on first use and kept (one AABB tree per scene).
     """
 
     name: str
     mesh: trimesh.Trimesh
     sdf: SDFGrid
     surface: SceneSurface
+    _exact: PseudoNormalSDF | None = field(default=None, init=False, repr=False, compare=False)
+
+    @property
+    def exact(self) -> PseudoNormalSDF:
+        """The scan's exact signed distance (``query(p_W, with_gradient)`` as the grid's), cached."""
+        if self._exact is None:
+            self._exact = PseudoNormalSDF(self.mesh.vertices, self.mesh.faces)
+        return self._exact
 
     @classmethod
     def load(

@@ -109,6 +109,33 @@ class PseudoNormalSDF:
         return s * d, C, N
 
 
+    def query(self, p_W: np.ndarray, with_gradient: bool = False):
+        """Exact signed distance at points p_W (N, 3) (W, metres), in :meth:`SDFGrid.query`'s form.
+
+        The value is :meth:`signed`'s (PROX Eq. 6 pseudo-normal sign), so a term written for
+        the grid (``terms.Penetration``) runs on the scan itself.  The gradient is the exact
+        gradient of the signed distance wherever it is differentiable: ``s (p - p_s) / |p - p_s|``
+        (unit, pointing to the free side of the nearest surface); on the surface (distance
+        below 1e-9 m), where that direction is undefined, the pseudo-normal.
+
+        Returns:
+            d (N,) float64 in metres, or (d, grad) with grad (N, 3) in metres/metre.
+        """
+        P = np.ascontiguousarray(p_W, dtype=np.float64).reshape(-1, 3)
+        if not np.isfinite(P).all():
+            from ..errors import InputError
+
+            raise InputError(None, "exact distance query points contain NaN or infinite coordinates")
+        d, C, N = self.signed(P)
+        if not with_gradient:
+            return d
+        r = np.abs(d)
+        far = r > 1e-9
+        grad = N.copy()
+        grad[far] = np.sign(d[far])[:, None] * (P[far] - C[far]) / r[far, None]
+        return d, grad
+
+
 def _normalize(v: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(v, axis=1, keepdims=True)
     return v / np.where(n > 0, n, 1.0)
