@@ -504,14 +504,10 @@ def _screened_penetration_points(model, params, sdf, candidates, config, extra=(
 # ----------------------------------------------------------------------------- active set
 ACTIVE_SLACK = 1e-3  # m beyond penetration_tolerance before a vertex counts as penetrating
 EXACT_ROUNDS = 2  # re-solves a stage (or window) may spend on rows the grid misjudged
-# Form of the rows of misjudged vertices (``scan_rows``): "correction" (default: the grid plus
-# the offset exact - grid frozen at the round's start, with the grid's smooth gradient) or
-# "exact" (the scan's signed distance and its exact gradient).  Measured on a seated body sunk
-# 3 cm into an 8 cm slab on a 16^3 grid (benchmarks/RESULTS.md, "Exact check on the scan"):
-# "correction" converged in one exact round to 3.3 mm on the scan; "exact" stalled at 39.7 mm,
-# since inside a thin part the exact gradient flips across its medial surface (rows of
-# neighbouring vertices push opposite ways, and the distance is not differentiable there).
-SCAN_ROWS = "correction"
+# Form of the rows of misjudged vertices (``scan_rows``): "plane" (default), "exact" or
+# "correction"; see ``scan_rows`` and benchmarks/RESULTS.md ("Exact check on the scan").
+SCAN_ROWS = "plane"
+PRECHECK = True
 
 
 @dataclass
@@ -551,18 +547,53 @@ def scan_check(model: BodyModel, params: BodyParams, scene, config: FitConfig, r
                      rounds=rounds, time=time.perf_counter() - t0)
 
 
-def scan_rows(model: BodyModel, state: FitState, scene, points, config: FitConfig) -> T.Penetration:
-    """Non-penetration rows of the vertices the grid misjudged (``points``), on the scan.
+class TangentPlanes:
+    """Per-row tangent planes of the scan, in ``SDFGrid.query``'s form (W frame, metres).
 
-    ``SCAN_ROWS == "exact"``: ``d_scan(v) >= -tol`` with the scan's exact signed distance and
-    its exact gradient (``PseudoNormalSDF.query``).  ``"correction"``: ``d_grid(v) + delta >=
-    -tol`` with ``delta = d_scan(v0) - d_grid(v0)`` frozen at the round's start ``v0`` (the
-    grid's gradient), written as a per-row tolerance ``tol + delta``.
+    Row i is ``g_i . (p_i - c_i)``: the signed distance to the plane through the closest scan
+    point ``c_i`` with the exact distance gradient ``g_i`` (unit, towards the free side; the
+    pseudo-normal where the closest point is inside a face), both taken at a reference point.
+    At the reference point it equals the exact signed distance; it is linear in p, so it
+    neither flips across the medial surface of a thin part nor lets a vertex through it.
+    ``query`` takes exactly the rows' points, in row order (as ``terms.Penetration`` calls it).
+    """
+
+    def __init__(self, closest: np.ndarray, gradient: np.ndarray):
+        self.closest = np.asarray(closest, float).reshape(-1, 3)
+        self.gradient = np.asarray(gradient, float).reshape(-1, 3)
+
+    def query(self, p_W: np.ndarray, with_gradient: bool = False):
+        p = np.asarray(p_W, float).reshape(-1, 3)
+        if len(p) != len(self.closest):
+            raise ValueError(f"TangentPlanes has {len(self.closest)} rows, queried with {len(p)} points")
+        d = np.einsum("ij,ij->i", p - self.closest, self.gradient)
+        return (d, self.gradient.copy()) if with_gradient else d
+
+
+def scan_rows(model: BodyModel, state: FitState, scene, points, config: FitConfig) -> T.Penetration:
+    """Non-penetration rows of the vertices the grid misjudged (``points``), from the scan.
+
+    Forms (``SCAN_ROWS``), all with ``v0`` the vertices at the round's start:
+
+    * "plane" (default): ``g0 . (v - c0) >= -tol``, the tangent plane of the scan at the
+      closest point ``c0`` with the exact distance gradient ``g0`` (``TangentPlanes``): exact
+      at ``v0``, linear after.  Measured best (benchmarks/RESULTS.md).
+    * "exact": ``d_scan(v) >= -tol`` with the scan's exact distance and gradient at every
+      iteration.  Inside a thin part the gradient flips across the medial surface: the l1
+      merit then lets vertices through (their violation vanishes on the far side), measured
+      on the slab test: 40 mm deep, stalled.
+    * "correction": ``d_grid(v) + (d_scan(v0) - d_grid(v0)) >= -tol``, the grid's gradient
+      (a per-row tolerance).  Where the grid is flat inside a thin part its gradient is 0 and
+      the rows cannot be met by a step (measured: 22 mm after 2 rounds on the slab test).
     """
     tol = config.penetration_tolerance
+    v0 = model.forward(state.base, vertex_ids=points.ids).vertices
+    if SCAN_ROWS == "plane":
+        d0, g0 = scene.exact.query(v0, with_gradient=True)
+        return T.Penetration(TangentPlanes(v0 - d0[:, None] * g0, g0), points, tolerance=tol,
+                             name="penetration (scan)")
     if SCAN_ROWS == "exact":
         return T.Penetration(scene.exact, points, tolerance=tol, name="penetration (scan)")
-    v0 = model.forward(state.base, vertex_ids=points.ids).vertices
     delta = scene.exact.query(v0) - scene.sdf.query(v0)
     return T.Penetration(scene.sdf, points, tolerance=tol + delta, name="penetration (scan)")
 
@@ -604,24 +635,34 @@ class ActiveSet:
 
         Returns "grid" or "scan" when rows were added (re-solve), None when the set is final.
         """
+        if grid_round and self.update_grid(model, params, scene, config, rows):
+            return "grid"
+        if config.exact_check and self.update_scan(model, params, scene, config, self.exact_rounds < exact_rounds):
+            self.exact_rounds += 1
+            return "scan"
+        return None
+
+    def update_grid(self, model: BodyModel, params: BodyParams, scene, config: FitConfig,
+                    rows: np.ndarray | None = None) -> bool:
+        """Add grid rows for skin vertices deeper than the tolerance on the grid that had none
+        (in ``rows``, default ``grid``; vertices with rows on the scan are judged there)."""
         rows = self.grid if rows is None else rows
         surface = model.surface_ids
-        if grid_round:
-            d = scene.sdf.query(model.forward(params, vertex_ids=surface).vertices)
-            bad = surface[d < -config.penetration_tolerance - ACTIVE_SLACK]
-            new = np.setdiff1d(np.setdiff1d(bad, rows), self.scan)
-            if len(new):
-                self.grid = np.union1d(self.grid, new)
-                return "grid"
-        if not config.exact_check:
-            return None
+        d = scene.sdf.query(model.forward(params, vertex_ids=surface).vertices)
+        bad = surface[d < -config.penetration_tolerance - ACTIVE_SLACK]
+        new = np.setdiff1d(np.setdiff1d(bad, rows), self.scan)
+        self.grid = np.union1d(self.grid, new)
+        return len(new) > 0
+
+    def update_scan(self, model: BodyModel, params: BodyParams, scene, config: FitConfig, add: bool = True) -> bool:
+        """Check every skin vertex on the scan (``check``); when ``add``, give the vertices
+        deeper than the tolerance there rows on the scan.  True when rows were added."""
         self.check = scan_check(model, params, scene, config, self.exact_rounds)
         new = np.setdiff1d(self.check.deep, self.scan)
-        if len(new) == 0 or self.exact_rounds >= exact_rounds:
-            return None
+        if not add or len(new) == 0:
+            return False
         self.scan = np.union1d(self.scan, new)
-        self.exact_rounds += 1
-        return "scan"
+        return True
 
 
 def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None,
@@ -756,6 +797,8 @@ def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, 
     state = FitState(model, layout, params)
     scene_on = config.uses_scene and stage.scene and data.scene is not None
     active = ActiveSet()
+    if scene_on and config.penetration == "constraint" and exact_rounds > 0 and PRECHECK:
+        active.update_scan(model, params, data.scene, config)  # vertices the grid misjudges at the start
     t_stage = time.perf_counter()
     history: list = []  # every round's iterations, in order
     grid_rounds = 0

@@ -241,7 +241,9 @@ def to_result(model: BodyModel, fit: FrameFit, camera=None) -> FrameResult:
                   "orientation": fit.orientation, "limb_trials": "; ".join(summary["limb_trials"]),
                   "solver": fit.stages[-1][1].solver if fit.stages else "",
                   "stages_json": json.dumps([dict(s, history=r.compact_history()) for s, (_, r)
-                                             in zip(summary["stages"], fit.stages)], default=float)},
+                                             in zip(summary["stages"], fit.stages)], default=float),
+                  # Deepest penetration (m) of the answer on the scan itself (frame.ScanCheck).
+                  **({} if fit.exact is None else {"exact_max_penetration": float(fit.exact.depth)})},
     )  # fmt: skip
 
 

@@ -113,7 +113,10 @@ def _load(dataset: ProxDataset, rec: str, frame: str, camera, scene, config: Seq
 
 
 def _to_result(model: BodyModel, params: BodyParams, report, window: tuple[int, int], bridged: str,
-               seconds: float, camera=None) -> FrameResult:
+               seconds: float, camera=None, frame: int | None = None) -> FrameResult:
+    """One frame's result of a window (``frame``: its index in the window, for the exact check
+    on the scan, ``report.scan``)."""
+    check = getattr(report, "scan", {}).get(frame)
     out = model.forward(params)
     stage = {"stage": f"sequence window {window[0]}:{window[1]}", "solver": report.solver, "status": report.status,
              "success": bool(report.success), "iterations": report.iterations, "time": report.time,
@@ -129,7 +132,8 @@ def _to_result(model: BodyModel, params: BodyParams, report, window: tuple[int, 
         metadata={"success": bool(report.success), "max_violation": float(report.max_violation),
                   "orientation": "sequence", "solver": report.solver, "sequence": True,
                   "window": f"{window[0]}:{window[1]}", "bridged": bool(bridged), "bridge_reason": bridged,
-                  "stages_json": json.dumps([stage], default=float)},
+                  "stages_json": json.dumps([stage], default=float),
+                  **({} if check is None else {"exact_max_penetration": float(check.depth)})},
     )  # fmt: skip
 
 
@@ -265,7 +269,7 @@ def _fit_sequence(dataset, rec, model, config, out, names, overwrite, progress, 
         seconds = (time.perf_counter() - t0) / max(ke - ks, 1)
         for i in range(ks, ke):
             frame, (data_i, why) = names[i], loaded[i - s]
-            result = _to_result(model, params[i - s], report, (s, e), why, seconds, camera)
+            result = _to_result(model, params[i - s], report, (s, e), why, seconds, camera, frame=i - s)
             problems = []
             if limits is not None:
                 check_data = data_i if data_i is not None else FrameData(

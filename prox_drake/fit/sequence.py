@@ -65,6 +65,8 @@ from prox_drake.fit import terms as T
 from prox_drake.fit.blocks import FrameBlock, LinearBlock
 from prox_drake.fit.config import FitConfig, Stage
 from prox_drake.fit.frame import (
+    EXACT_ROUNDS,
+    ActiveSet,
     FrameData,
     _screened_penetration_points,
     _stage_terms,
@@ -490,7 +492,8 @@ class WindowProblem:
 
 def window_problem(model: BodyModel, frames: list[FrameData | None], init: list[BodyParams], cfg: SequenceConfig,
                    pinned: dict[int, BodyParams] | None = None, shape: np.ndarray | None = None,
-                   extra: dict[int, np.ndarray] | None = None, x0: np.ndarray | None = None) -> WindowProblem:
+                   extra: dict[int, np.ndarray] | None = None, x0: np.ndarray | None = None,
+                   scan: dict[int, np.ndarray] | None = None) -> WindowProblem:
     """Build one window's blocks (see the module docstring).
 
     Args:
@@ -500,6 +503,8 @@ def window_problem(model: BodyModel, frames: list[FrameData | None], init: list[
         shape: (S,) fixed shape for the window (None: free, with the shape prior).
         extra: frame index -> vertex ids found penetrating in an earlier round (rows added).
         x0: start vector (default: packed ``init``).
+        scan: frame index -> vertex ids whose rows are on the scan (the grid misjudged them:
+            ``frame.ActiveSet``, ``frame.scan_rows``); they get no grid row.
     """
     fc = cfg.frame
     if cfg.contact_max_distance is not None:  # the window's E_C band (tracking keeps the frame's)
@@ -530,14 +535,16 @@ def window_problem(model: BodyModel, frames: list[FrameData | None], init: list[
                                    weight=stage.shape_prior)
         cost_blocks.append(FrameBlock(shape_prior, states[0], win.index[0]))
         cost_frames.append(-1)
-    extra = extra or {}
+    extra, scan = extra or {}, scan or {}
     for t, data in enumerate(frames):
         data = _placeholder(frames) if data is None else data
         ctx = dict(ctx_base)
         if fc.uses_scene and scene is not None and fc.penetration != "off":
             p_t = win.layout.unpack(x0[win.index[t]], init[t])
+            on_scan = scan.get(t, np.zeros(0, dtype=int))
             ctx["pen_points"] = _screened_penetration_points(model, p_t, scene.sdf, ctx["pen_candidates"], fc,
-                                                             extra.get(t, ()))
+                                                             extra.get(t, ()), exclude=on_scan)
+            ctx["scan_points"] = model.vertex_points(on_scan) if len(on_scan) else None
         if fc.uses_depth and data.depth_points_W is not None:
             ctx.update(depth_context(model, fc, data.depth_points_W))
         costs, constraints, linear = _stage_terms(model, states[t], win.layout, stage, data, fc, ctx)
@@ -574,34 +581,35 @@ def window_problem(model: BodyModel, frames: list[FrameData | None], init: list[
                          lb=lb, ub=ub, x0=x0, cost_frames=cost_frames, con_frames=con_frames)
 
 
-def _penetrating(model: BodyModel, params: BodyParams, sdf, tolerance: float) -> np.ndarray:
-    """Surface vertex ids deeper in the scene than ``tolerance`` + 1 mm."""
-    surface = model.surface_ids
-    d = sdf.query(model.forward(params, vertex_ids=surface).vertices)
-    return surface[d < -tolerance - 1e-3]
-
-
 def fit_window(model: BodyModel, frames: list[FrameData | None], init: list[BodyParams], cfg: SequenceConfig,
                pinned: dict[int, BodyParams] | None = None, shape: np.ndarray | None = None):
     """Solve one window's sequence program from ``init`` (T BodyParams, no None).
 
     ``pinned`` frames keep their pose and translation; ``shape`` (S,) fixes the shape.
+    Active-set rounds over the whole window, one ``frame.ActiveSet`` per free frame (as a
+    frame's stage: ``cfg.rounds`` solves for rows found on the grid, plus ``frame.EXACT_ROUNDS``
+    for rows the grid misjudged on the scan when ``cfg.frame.exact_check``).
     Returns ((T,) fitted BodyParams, SolveReport of the last round with ``time`` over all
-    rounds and ``rounds``).
+    rounds, ``rounds`` and ``scan`` (frame index -> ``frame.ScanCheck`` of the free frames on
+    the scan; empty without the exact check).  A free frame deeper than ``exact_limit``
+    inside the scan makes the report unsuccessful, its status naming the frames.
     """
     fc = cfg.frame
     scene = next((f.scene for f in frames if f is not None and f.scene is not None), None)
     check = fc.uses_scene and scene is not None and fc.penetration == "constraint"
+    exact_rounds = EXACT_ROUNDS if fc.exact_check else 0
     t_start = time.perf_counter()
-    extra: dict[int, np.ndarray] = {}
+    active = {t: ActiveSet() for t in range(len(frames)) if not (pinned and t in pinned)}
     x = None
     report = None
     problem = None
     bases = list(init)
-    for round_ in range(max(cfg.rounds, 1)):  # active-set rounds over the whole window
+    grid_rounds = 0
+    for round_ in range(max(cfg.rounds, 1) + exact_rounds):  # active-set rounds over the whole window
         # Each round's states start from the last round's solution, so every frame's L2 pose
         # prior is centred on the mode nearest its current pose (``frame.nearest_pose_mode``).
-        problem = window_problem(model, frames, bases, cfg, pinned, shape, extra, x)
+        problem = window_problem(model, frames, bases, cfg, pinned, shape, {t: a.grid for t, a in active.items()},
+                                 x, {t: a.scan for t, a in active.items()})
         groups = list(problem.win.index)
         report = solve_blocks(problem.cost_blocks, problem.con_blocks, problem.lb, problem.ub, problem.x0,
                               damping_groups=groups, max_iterations=cfg.iterations, ftol=cfg.ftol,
@@ -611,19 +619,26 @@ def fit_window(model: BodyModel, frames: list[FrameData | None], init: list[Body
             break
         params = problem.win.unpack(x, init)
         bases = params
-        added = False
-        for t, p in enumerate(params):
-            if pinned and t in pinned:
+        # Every free frame's skin on the grid; when no frame found grid rows missing (or the
+        # grid rounds are spent), every free frame on the scan (one exact round for all).
+        if grid_rounds < max(cfg.rounds, 1) - 1:
+            if any([a.update_grid(model, params[t], scene, fc) for t, a in active.items()]):
+                grid_rounds += 1
                 continue
-            bad = _penetrating(model, p, scene.sdf, fc.penetration_tolerance)
-            new = np.setdiff1d(bad, extra.get(t, np.zeros(0, int)))
-            if len(new):
-                extra[t] = np.union1d(extra.get(t, np.zeros(0, int)), new)
-                added = True
-        if not added:
+        if not fc.exact_check:
             break
+        used = max((a.exact_rounds for a in active.values()), default=0)
+        if not any([a.update_scan(model, params[t], scene, fc, add=used < exact_rounds) for t, a in active.items()]):
+            break
+        for a in active.values():
+            a.exact_rounds = used + 1
     report.time = time.perf_counter() - t_start
     report.rounds = round_ + 1
+    report.scan = {t: a.check for t, a in active.items() if a.check is not None}
+    bad = {t: c.infeasible(fc) for t, c in report.scan.items() if c.infeasible(fc) is not None}
+    if bad:
+        report.success = False
+        report.status = f"{report.status}; " + "; ".join(f"frame {t}: {r}" for t, r in sorted(bad.items()))
     return problem.win.unpack(report.x, init), report
 
 

@@ -1,0 +1,209 @@
+"""Issue #17: the answer checked on the scan itself (exact closest point, PROX Eq. 6 sign).
+
+A coarse grid misjudges a thin part: a body sunk into an 8 cm slab reads as outside on a
+16^3 grid.  With the exact check the misjudged vertices get rows and the stage is re-solved,
+so the answer is within the tolerance on the scan; rows that cannot be met are reported
+infeasible with the reason.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from prox_drake.body import load_body_model
+from prox_drake.camera import Camera
+from prox_drake.fit import frame as F
+from prox_drake.fit.config import FitConfig, SolverConfig, Stage
+from prox_drake.fit.frame import FrameData, fit_frame
+from prox_drake.scene import Scene, SceneSurface, SDFGrid
+from prox_drake.scene.synthetic import scan_like_room
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_body_model("anny")
+
+
+@pytest.fixture(scope="module")
+def camera():
+    return Camera(1060.53, 1060.39, 951.30, 536.77).look_at([0.7, -3.0, 1.6], [0, 0, 0.7])
+
+
+def _scene(mesh, dim, padding):
+    sdf = SDFGrid.from_mesh(mesh, dim=dim, padding=padding, progress=False, cache=False)
+    return Scene("test", mesh, sdf, SceneSurface(mesh))
+
+
+@pytest.fixture(scope="module")
+def slab():
+    """A 12 cm slab (a bench top, top face at z = 0.45 m) on a 16^3 grid (7-15 cm voxels):
+    the grid reads points 3 cm below its top as at most 2 cm inside, some as outside."""
+    mesh = trimesh.creation.box([1.2, 0.8, 0.12])
+    mesh.apply_translation([0.0, 0.15, 0.39])
+    return _scene(mesh, 16, 0.5)
+
+
+def _seated(model, sink):
+    """A seated body whose gluteus sinks ``sink`` metres below z = 0.45 (the slab's top)."""
+    p = model.rest_params()
+    for s in "LR":
+        p.pose[model.joint_index(f"upperleg01.{s}"), 0] = -1.45
+        p.pose[model.joint_index(f"lowerleg01.{s}"), 0] = 1.45
+        p.pose[model.joint_index(f"lowerarm01.{s}"), 0] = 0.5
+    v = model.forward(p).vertices
+    glute = model.contact_sets["gluteus"]
+    p.translation = np.array([0.0, 0.15 - v[glute, 1].mean(), 0.45 - v[glute, 2].min() - sink])
+    return p
+
+
+def _observe(model, params, camera):
+    uv, _ = camera.project(model.forward(params).keypoints)
+    return np.concatenate([uv, np.full((25, 1), 0.9)], axis=1)
+
+
+def _depths(model, params, scene):
+    """(grid, scan) deepest penetration (m, >= 0) over the skin."""
+    v = model.forward(params).vertices[model.surface_ids]
+    return max(-scene.sdf.query(v).min(), 0.0), max(-scene.exact.query(v).min(), 0.0)
+
+
+def test_exact_query_has_the_sdf_sign_and_gradient_on_an_open_scan(fd):
+    """On an open, scan-like room (open box grids, no bottoms) the exact query is the
+    pseudo-normal signed distance: its sign equals the grid's wherever the grid is sure (|d|
+    above one voxel diagonal), inside furniture is negative, free space positive, and its
+    gradient is the distance's (central differences) and unit length."""
+    room = scan_like_room(spacing=0.1, noise=0.0, seed=3)
+    scene = _scene(room.mesh, 48, 0.3)
+    assert scene.exact is scene.exact  # one tree per scene, built once
+    rng = np.random.default_rng(0)
+    lo, hi = room.mesh.bounds
+    P = rng.uniform(lo, hi, (4000, 3))
+    d = scene.exact.query(P)
+    np.testing.assert_array_equal(d, scene.exact.signed(P)[0])
+    g = scene.sdf.query(P)
+    sure = np.abs(g) > np.linalg.norm(scene.sdf.voxel_size)
+    assert sure.sum() > 1000 and np.all(np.sign(d[sure]) == np.sign(g[sure]))
+    solid_lo, solid_hi = room.solids[0]
+    centre = (solid_lo + solid_hi) / 2 + [0, 0, 0.05]
+    assert scene.exact.query(centre[None])[0] < 0
+    assert scene.exact.query(np.array([[centre[0], centre[1], solid_hi[2] + 0.3]]))[0] > 0
+    # Gradient: away from the surface and from the medial axis, where d is smooth.
+    far = P[(np.abs(d) > 0.05)][:40]
+    _, grad = scene.exact.query(far, with_gradient=True)
+    np.testing.assert_allclose(np.linalg.norm(grad, axis=1), 1.0, atol=1e-9)
+    for p, gr in zip(far, grad):
+        num = fd(lambda x: scene.exact.query(x[None]), p, np.full(3, 1e-5))[0]
+        if np.linalg.norm(num) > 0.999:  # not straddling a medial surface
+            np.testing.assert_allclose(num, gr, atol=1e-4)
+
+
+def test_grid_misjudges_a_thin_slab_and_the_exact_rounds_fix_it(model, slab, camera):
+    """Keypoints of a body sunk 3 cm into the slab, fitted from it (rigid placement free):
+    on the 16^3 grid it already looks outside, so without the exact check it ends deeper than
+    the tolerance on the scan yet reported a success; with it, rows on the scan are added,
+    the stage is re-solved, and the answer is within the tolerance on the scan."""
+    gt = _seated(model, 0.03)
+    grid_depth, scan_depth = _depths(model, gt, slab)
+    assert grid_depth < 0.025 < scan_depth  # the grid misjudges the start
+    stage = Stage("scene", free_body=False, pose_prior=0.0, scene=True, gn_iterations=30)
+    base = FitConfig(mode="prox", stages=(stage,), solver=SolverConfig(name="gn"))
+    data = FrameData(_observe(model, gt, camera), camera, scene=slab)
+    off = fit_frame(model, data, base.with_(exact_check=False), init=gt)
+    assert off.exact is None and off.success  # the issue: a "success" ...
+    grid_depth, scan_depth = _depths(model, off.params, slab)
+    assert grid_depth <= base.penetration_tolerance + F.ACTIVE_SLACK  # ... feasible on the grid ...
+    assert scan_depth > base.penetration_tolerance + 0.01  # ... 1 cm deeper than allowed on the scan
+    on = fit_frame(model, data, base, init=gt)
+    grid_depth, scan_depth = _depths(model, on.params, slab)
+    tol = base.penetration_tolerance + F.ACTIVE_SLACK
+    assert scan_depth <= tol
+    assert on.exact.depth == pytest.approx(scan_depth) and on.exact.rounds >= 1
+    report = on.stages[-1][1]
+    assert on.success and "exact rounds" in report.status and "infeasible" not in report.status
+    assert on.summary()["exact_max_penetration"] == pytest.approx(scan_depth)
+
+
+def test_rows_that_cannot_be_met_are_reported_infeasible(model, camera):
+    """A seated body between a floor-wide seat and a ceiling 5 cm too low for it, only its
+    translation free: no placement meets the rows, so the result is not a success and its
+    status gives the count, the depth on the scan and the exact rounds."""
+    gt = _seated(model, 0.0)
+    top = model.forward(gt).vertices[:, 2].max()
+    seat = trimesh.creation.box([4.0, 4.0, 0.45])
+    seat.apply_translation([0, 0, 0.225])
+    ceiling = trimesh.creation.box([4.0, 4.0, 0.2])
+    ceiling.apply_translation([0, 0, top - 0.05 + 0.1])
+    scene = _scene(trimesh.util.concatenate([seat, ceiling]), 48, 0.3)
+    stage = Stage("scene", free_body=False, free_global=False, pose_prior=0.0, scene=True, gn_iterations=15)
+    config = FitConfig(mode="prox", stages=(stage,), solver=SolverConfig(name="gn"))
+    fit = fit_frame(model, FrameData(_observe(model, gt, camera), camera, scene=scene), config, init=gt)
+    assert fit.exact.depth > config.exact_limit
+    assert not fit.success
+    status = fit.stages[-1][1].status
+    n = fit.exact.beyond
+    assert n > 0 and f"infeasible: {n} vertices up to {1e3 * fit.exact.depth:.1f} mm inside the scan after" in status
+    assert status.endswith(f"after {fit.exact.rounds} exact rounds")
+
+
+def test_exact_check_cost_is_one_query_of_the_skin(model, slab):
+    """The check queries every skin vertex once (about 13.7k for ANNY) and agrees with a
+    direct exact query; its verdict follows ``exact_limit``."""
+    p = _seated(model, 0.03)
+    config = FitConfig(mode="prox")
+    check = F.scan_check(model, p, slab, config)
+    d = slab.exact.query(model.forward(p).vertices[model.surface_ids])
+    assert check.depth == pytest.approx(-d.min())
+    np.testing.assert_array_equal(check.deep, model.surface_ids[d < -config.penetration_tolerance - F.ACTIVE_SLACK])
+    assert check.beyond == int((d < -config.exact_limit).sum()) > 0
+    assert check.infeasible(config).startswith(f"infeasible: {check.beyond} vertices up to")
+    assert check.infeasible(config.with_(exact_limit=0.05)) is None
+
+
+def test_tangent_plane_rows_are_exact_at_the_reference_point_and_linear(slab):
+    """The default scan rows: at the round's start each row is the exact signed distance; a
+    step along the plane's normal changes it by the step (linear), and it keeps its side of
+    the plane past the slab's medial surface (no flip, unlike the exact distance)."""
+    rng = np.random.default_rng(1)
+    v0 = rng.uniform([-0.4, -0.1, 0.34], [0.4, 0.4, 0.44], (50, 3))  # inside the slab
+    d0, g0 = slab.exact.query(v0, with_gradient=True)
+    planes = F.TangentPlanes(v0 - d0[:, None] * g0, g0)
+    np.testing.assert_allclose(planes.query(v0), d0, atol=1e-12)
+    step = rng.uniform(-0.2, 0.2, (50, 1))
+    d, g = planes.query(v0 + step * g0, with_gradient=True)
+    np.testing.assert_allclose(d, d0 + step[:, 0], atol=1e-12)
+    np.testing.assert_array_equal(g, g0)
+    top = g0[:, 2] > 0.99  # nearest face: the top one (z = 0.45)
+    assert top.sum() > 10
+    down = v0 - top[:, None] * [0, 0, 0.1]  # those 10 cm down: past the medial plane (z = 0.39)
+    through = planes.query(down)[top]
+    np.testing.assert_allclose(through, d0[top] - 0.1, atol=1e-12)  # still inside, 10 cm deeper
+    assert np.all(slab.exact.query(down[top]) > through + 0.02)  # the exact distance has flipped sides
+    with pytest.raises(ValueError, match="rows"):
+        planes.query(v0[:3])
+
+
+def test_sequence_window_uses_the_same_exact_rounds(model, slab, camera):
+    """A window of three frames of the sunk body (``sequence.fit_window``): without the exact
+    check it ends feasible on the grid but deeper than the tolerance on the scan; with it
+    every free frame is within the tolerance on the scan and ``report.scan`` has each
+    frame's check."""
+    from prox_drake.fit import sequence as S
+
+    gt = _seated(model, 0.03)
+    kp = _observe(model, gt, camera)
+    frames = [FrameData(kp, camera, scene=slab) for _ in range(3)]
+    stage = Stage("scene", pose_prior=10.0, scene=True)
+    fc = FitConfig(mode="prox", stages=(stage,), solver=SolverConfig(name="gn"))
+    cfg = S.SequenceConfig(frame=fc, window=3, iterations=8, rounds=2, track_candidates=())
+    tol = fc.penetration_tolerance + F.ACTIVE_SLACK
+    params, report = S.fit_window(model, frames, [gt] * 3, cfg.with_(frame=fc.with_(exact_check=False)))
+    assert report.scan == {}
+    assert max(_depths(model, p, slab)[1] for p in params) > tol + 0.005
+    params, report = S.fit_window(model, frames, [gt] * 3, cfg)
+    assert sorted(report.scan) == [0, 1, 2]
+    for t, p in enumerate(params):
+        assert _depths(model, p, slab)[1] <= tol
+        assert report.scan[t].depth == pytest.approx(_depths(model, p, slab)[1])
+    assert report.rounds >= 2
