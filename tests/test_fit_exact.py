@@ -187,8 +187,8 @@ def test_tangent_plane_rows_are_exact_at_the_reference_point_and_linear(slab):
 def test_sequence_window_uses_the_same_exact_rounds(model, slab, camera):
     """A window of three frames of the sunk body (``sequence.fit_window``): without the exact
     check it ends feasible on the grid but deeper than the tolerance on the scan; with it
-    every free frame is within the tolerance on the scan and ``report.scan`` has each
-    frame's check."""
+    every free frame is within the tolerance on the scan (its misjudged vertices get rows on
+    the scan) and ``report.scan`` has each frame's check."""
     from prox_drake.fit import sequence as S
 
     gt = _seated(model, 0.03)
@@ -196,7 +196,7 @@ def test_sequence_window_uses_the_same_exact_rounds(model, slab, camera):
     frames = [FrameData(kp, camera, scene=slab) for _ in range(3)]
     stage = Stage("scene", pose_prior=10.0, scene=True)
     fc = FitConfig(mode="prox", stages=(stage,), solver=SolverConfig(name="gn"))
-    cfg = S.SequenceConfig(frame=fc, window=3, iterations=8, rounds=2, track_candidates=())
+    cfg = S.SequenceConfig(frame=fc, window=3, iterations=4, rounds=2, track_candidates=())
     tol = fc.penetration_tolerance + F.ACTIVE_SLACK
     params, report = S.fit_window(model, frames, [gt] * 3, cfg.with_(frame=fc.with_(exact_check=False)))
     assert report.scan == {}
@@ -206,4 +206,4 @@ def test_sequence_window_uses_the_same_exact_rounds(model, slab, camera):
     for t, p in enumerate(params):
         assert _depths(model, p, slab)[1] <= tol
         assert report.scan[t].depth == pytest.approx(_depths(model, p, slab)[1])
-    assert report.rounds >= 2
+    assert "rows on the scan in 3 frames" in report.status

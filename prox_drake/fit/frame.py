@@ -504,10 +504,9 @@ def _screened_penetration_points(model, params, sdf, candidates, config, extra=(
 # ----------------------------------------------------------------------------- active set
 ACTIVE_SLACK = 1e-3  # m beyond penetration_tolerance before a vertex counts as penetrating
 EXACT_ROUNDS = 2  # re-solves a stage (or window) may spend on rows the grid misjudged
-# Form of the rows of misjudged vertices (``scan_rows``): "plane" (default), "exact" or
+# Form of the rows of misjudged vertices (``scan_rows``): "exact" (default), "plane" or
 # "correction"; see ``scan_rows`` and benchmarks/RESULTS.md ("Exact check on the scan").
-SCAN_ROWS = "plane"
-PRECHECK = True
+SCAN_ROWS = "exact"
 
 
 @dataclass
@@ -573,27 +572,31 @@ class TangentPlanes:
 def scan_rows(model: BodyModel, state: FitState, scene, points, config: FitConfig) -> T.Penetration:
     """Non-penetration rows of the vertices the grid misjudged (``points``), from the scan.
 
-    Forms (``SCAN_ROWS``), all with ``v0`` the vertices at the round's start:
+    Forms (``SCAN_ROWS``), with ``v0`` the vertices at the round's start:
 
-    * "plane" (default): ``g0 . (v - c0) >= -tol``, the tangent plane of the scan at the
-      closest point ``c0`` with the exact distance gradient ``g0`` (``TangentPlanes``): exact
-      at ``v0``, linear after.  Measured best (benchmarks/RESULTS.md).
-    * "exact": ``d_scan(v) >= -tol`` with the scan's exact distance and gradient at every
-      iteration.  Inside a thin part the gradient flips across the medial surface: the l1
-      merit then lets vertices through (their violation vanishes on the far side), measured
-      on the slab test: 40 mm deep, stalled.
-    * "correction": ``d_grid(v) + (d_scan(v0) - d_grid(v0)) >= -tol``, the grid's gradient
-      (a per-row tolerance).  Where the grid is flat inside a thin part its gradient is 0 and
-      the rows cannot be met by a step (measured: 22 mm after 2 rounds on the slab test).
+    * "exact" (default): ``d_scan(v) >= -tol``, the scan's exact signed distance with its
+      exact gradient (``PseudoNormalSDF.query``; the pseudo-normal inside a face), evaluated
+      at every iteration, so the closest feature follows the vertex.
+    * "plane": ``g0 . (v - c0) >= -tol``, the scan's tangent plane at ``v0``'s closest point
+      ``c0`` (``TangentPlanes``): exact at ``v0``, linear after, so it cannot flip across the
+      medial surface of a thin part; but a body already straddling that surface gets planes
+      facing both ways.
+    * "correction": ``d_grid(v) + (d_scan(v0) - d_grid(v0)) >= -tol`` (a per-row tolerance),
+      the grid's gradient, which is ~0 where the grid cannot see a thin part.
+
+    Measured (benchmarks/RESULTS.md, "Exact check on the scan"): all three reach the
+    tolerance where the grid misjudges by a centimetre or two; on a slab the grid cannot see
+    (8 cm on a 16^3 grid, the body already at its medial plane) only "exact" did (5.0 mm;
+    "plane" and "correction" stalled at 40 mm).
     """
     tol = config.penetration_tolerance
+    if SCAN_ROWS == "exact":
+        return T.Penetration(scene.exact, points, tolerance=tol, name="penetration (scan)")
     v0 = model.forward(state.base, vertex_ids=points.ids).vertices
     if SCAN_ROWS == "plane":
         d0, g0 = scene.exact.query(v0, with_gradient=True)
         return T.Penetration(TangentPlanes(v0 - d0[:, None] * g0, g0), points, tolerance=tol,
                              name="penetration (scan)")
-    if SCAN_ROWS == "exact":
-        return T.Penetration(scene.exact, points, tolerance=tol, name="penetration (scan)")
     delta = scene.exact.query(v0) - scene.sdf.query(v0)
     return T.Penetration(scene.sdf, points, tolerance=tol + delta, name="penetration (scan)")
 
@@ -789,7 +792,8 @@ def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, 
                exact_rounds: int | None = None):
     """Solve one stage with active-set rounds (``ActiveSet``): at most ``max_rounds`` solves
     for rows found on the grid, plus ``exact_rounds`` (default ``EXACT_ROUNDS`` when
-    ``config.exact_check``) for rows the grid misjudged on the scan.  The report carries the
+    ``config.exact_check``) for rows the grid misjudged on the scan; vertices misjudged
+    already at the start have rows on the scan from the first solve.  The report carries the
     last check on the scan as ``scan`` (None when not checked)."""
     if exact_rounds is None:
         exact_rounds = EXACT_ROUNDS if config.exact_check else 0
@@ -797,7 +801,7 @@ def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, 
     state = FitState(model, layout, params)
     scene_on = config.uses_scene and stage.scene and data.scene is not None
     active = ActiveSet()
-    if scene_on and config.penetration == "constraint" and exact_rounds > 0 and PRECHECK:
+    if scene_on and config.penetration == "constraint" and exact_rounds > 0:
         active.update_scan(model, params, data.scene, config)  # vertices the grid misjudges at the start
     t_stage = time.perf_counter()
     history: list = []  # every round's iterations, in order

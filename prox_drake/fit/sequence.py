@@ -588,7 +588,8 @@ def fit_window(model: BodyModel, frames: list[FrameData | None], init: list[Body
     ``pinned`` frames keep their pose and translation; ``shape`` (S,) fixes the shape.
     Active-set rounds over the whole window, one ``frame.ActiveSet`` per free frame (as a
     frame's stage: ``cfg.rounds`` solves for rows found on the grid, plus ``frame.EXACT_ROUNDS``
-    for rows the grid misjudged on the scan when ``cfg.frame.exact_check``).
+    for rows the grid misjudged on the scan when ``cfg.frame.exact_check``, whose vertices
+    already misjudged at the start have rows on the scan from the first solve).
     Returns ((T,) fitted BodyParams, SolveReport of the last round with ``time`` over all
     rounds, ``rounds`` and ``scan`` (frame index -> ``frame.ScanCheck`` of the free frames on
     the scan; empty without the exact check).  A free frame deeper than ``exact_limit``
@@ -600,6 +601,9 @@ def fit_window(model: BodyModel, frames: list[FrameData | None], init: list[Body
     exact_rounds = EXACT_ROUNDS if fc.exact_check else 0
     t_start = time.perf_counter()
     active = {t: ActiveSet() for t in range(len(frames)) if not (pinned and t in pinned)}
+    if check and exact_rounds:  # vertices the grid misjudges at the start get rows on the scan at once
+        for t, a in active.items():
+            a.update_scan(model, init[t], scene, fc)
     x = None
     report = None
     problem = None
@@ -635,6 +639,11 @@ def fit_window(model: BodyModel, frames: list[FrameData | None], init: list[Body
     report.time = time.perf_counter() - t_start
     report.rounds = round_ + 1
     report.scan = {t: a.check for t, a in active.items() if a.check is not None}
+    on_scan = [len(a.scan) for a in active.values() if len(a.scan)]
+    if on_scan:
+        used = max(a.exact_rounds for a in active.values())
+        report.status = (f"{report.status}; {used} exact rounds ({sum(on_scan)} rows on the scan in "
+                         f"{len(on_scan)} frames)")
     bad = {t: c.infeasible(fc) for t, c in report.scan.items() if c.infeasible(fc) is not None}
     if bad:
         report.success = False
