@@ -842,6 +842,6 @@ def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, 
     report.rounds = round_ + 1
     report.history = history
     report.scan = active.check
-    if active.exact_rounds:
+    if len(active.scan):  # rows on the scan (from the start's check or the exact rounds)
         report.status = f"{report.status}; {active.exact_rounds} exact rounds ({len(active.scan)} rows on the scan)"
     return params, report
