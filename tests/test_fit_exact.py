@@ -207,3 +207,17 @@ def test_sequence_window_uses_the_same_exact_rounds(model, slab, camera):
         assert _depths(model, p, slab)[1] <= tol
         assert report.scan[t].depth == pytest.approx(_depths(model, p, slab)[1])
     assert "rows on the scan in 3 frames" in report.status
+
+
+def test_result_metadata_carries_the_exact_depth(model, tmp_path):
+    """``run.to_result`` writes the deepest penetration on the scan as
+    ``meta_exact_max_penetration`` (metres), and leaves it out when no check ran."""
+    from prox_drake.fit.frame import FrameFit, ScanCheck
+    from prox_drake.fit.run import to_result
+    from prox_drake.io import read_frame_result, write_frame_result
+
+    checked = FrameFit(params=model.rest_params(), exact=ScanCheck(depth=0.0123, deep=np.arange(3), beyond=2))
+    write_frame_result(tmp_path, "rec", "f1", to_result(model, checked))
+    write_frame_result(tmp_path, "rec", "f2", to_result(model, FrameFit(params=model.rest_params())))
+    assert read_frame_result(tmp_path, "rec", "f1").metadata["exact_max_penetration"] == pytest.approx(0.0123)
+    assert "exact_max_penetration" not in read_frame_result(tmp_path, "rec", "f2").metadata
