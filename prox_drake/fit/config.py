@@ -174,7 +174,9 @@ class FitConfig:
             (``Scene.exact``: closest point on the mesh, PROX Eq. 6 sign) is checked; vertices
             deeper than ``penetration_tolerance`` + 1 mm on the scan get rows on the exact
             distance and the stage is re-solved (at most ``frame.EXACT_ROUNDS`` times).  The
-            final answer's deepest exact penetration is reported (``FrameFit.exact``).
+            final answer's deepest exact penetration is reported (``FrameFit.exact``) and
+            judged by ``exact_limit`` in every scene mode (with ``penetration`` "penalty" or
+            "off" there are no rows to add, only the check and its verdict).
         exact_limit: metres: a result deeper than this inside the scan after the exact rounds
             is reported infeasible (success False, the reason in its status); issue #17's
             acceptance bound, 1 cm.
