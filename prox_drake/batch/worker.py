@@ -30,14 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from prox_drake.batch.tasks import BatchSpec, Task
-from prox_drake.io.results import (
-    begin_attempt,
-    end_attempt,
-    frame_status,
-    read_frame_failure,
-    recover_frames,
-    write_frame_failure,
-)
+from prox_drake.io.results import frame_status, read_frame_failure, recover_frames
 
 MAX_CACHED_SCENES = 4
 
@@ -135,15 +128,7 @@ def run_task(spec: BatchSpec, task: Task, scene_payload: ScenePayload | None = N
     t_start = time.perf_counter()
     if task.kind != "frames":
         raise NotImplementedError(f"task kind {task.kind!r} has no runner yet (task {task.task_id})")
-    from prox_drake.fit.frame import fit_frame
-    from prox_drake.fit.run import (
-        ImplausibleResult,
-        failure_reason,
-        frame_data,
-        frame_fault,
-        plausibility_problems,
-        to_result,
-    )
+    from prox_drake.fit.run import attempt_frame
     from prox_drake.io import write_frame_result
 
     config = spec.config
@@ -168,26 +153,9 @@ def run_task(spec: BatchSpec, task: Task, scene_payload: ScenePayload | None = N
         bundle = scene(ds, scene_name, scene_payload) if config.uses_scene else None
         for frame, status in todo:
             t0 = time.perf_counter()
-            stage = "input"
-            begin_attempt(spec.out, rec, frame)  # a crash that kills the worker is counted (io.results)
-            try:  # everything but writing: a failure here is this frame's, never the task's
-                data = frame_data(ds, rec, frame, camera, bundle, config)
-                stage = "fit"
-                fit = fit_frame(model, data, config)
-                result = to_result(model, fit, camera)
-                stage = "check"
-                problems = plausibility_problems(model, fit.params, result, data)
-                if problems:
-                    raise ImplausibleResult("; ".join(problems))
-            except BaseException as exc:
-                if not frame_fault(exc):
-                    end_attempt(spec.out, rec, frame)
-                    raise
-                path = ds.keypoints_path(rec, frame)
-                why = (f"{path}: implausible result: {exc}" if isinstance(exc, ImplausibleResult)
-                       else failure_reason(exc, path))
-                write_frame_failure(spec.out, rec, frame, why, stage=stage, exception=type(exc).__name__,
-                                    worker=record["worker"])
+            fit, result, _, why = attempt_frame(ds, rec, frame, model, config, camera, bundle, spec.out,
+                                                worker=record["worker"])
+            if result is None:
                 record["frame_errors"][frame] = why
                 continue
             # overwrite=False for a new frame: if another writer finished it meanwhile, keep its

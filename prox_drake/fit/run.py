@@ -27,6 +27,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -318,29 +319,55 @@ def recording_inputs(dataset: ProxDataset, rec: str, config: FitConfig, progress
     return camera, scene
 
 
+class FrameAttempt(NamedTuple):
+    """What ``attempt_frame`` did: the fit and its result, or the stage and reason it failed at."""
+
+    fit: FrameFit | None
+    result: FrameResult | None
+    stage: str | None = None
+    reason: str | None = None
+
+
+def attempt_frame(dataset: ProxDataset, rec: str, frame: str, model: BodyModel, config: FitConfig, camera, scene,
+                  out: str | Path, limits: PlausibilityLimits | None = PlausibilityLimits(),
+                  **failure_fields) -> "FrameAttempt":
+    """Read, fit and check one frame.  On failure (``attempt.result is None``) the frame's failure
+    record is already written, with ``failure_fields`` added, and ``stage`` / ``reason`` say why.
+
+    Every frame fault (``frame_fault``) and every implausible result fails only this frame; a
+    stop of the run (Ctrl-C) ends the attempt count and propagates.  Writing the result is the
+    caller's: an ``OSError`` there is the run's, not the frame's.  Shared by ``fit_recording``
+    and the batch worker.
+    """
+    stage = "input"
+    begin_attempt(out, rec, frame)  # a crash that kills the process is counted (io.results)
+    try:  # everything but writing: a failure here is this frame's, never the run's
+        data = frame_data(dataset, rec, frame, camera, scene, config)
+        stage = "fit"
+        fit = fit_frame(model, data, config)
+        result = to_result(model, fit, camera)
+        stage = "check"
+        problems = plausibility_problems(model, fit.params, result, data, limits) if limits else []
+        if problems:
+            raise ImplausibleResult("; ".join(problems))
+    except BaseException as exc:
+        if not frame_fault(exc):
+            end_attempt(out, rec, frame)  # the user stopped the run: not the frame's fault
+            raise
+        path = dataset.keypoints_path(rec, frame)
+        why = f"{path}: implausible result: {exc}" if isinstance(exc, ImplausibleResult) else failure_reason(exc, path)
+        write_frame_failure(out, rec, frame, why, stage=stage, exception=type(exc).__name__, **failure_fields)
+        return FrameAttempt(None, None, stage, why)
+    return FrameAttempt(fit, result)
+
+
 def _fit_frames(dataset, rec, model, config, out, todo, summary, manifest, limits, progress, tqdm) -> None:
     camera, scene = recording_inputs(dataset, rec, config, progress)
     bar = tqdm(todo, desc=rec, unit="frame", disable=not progress, file=sys.stderr)
     for frame in bar:
         t0 = time.perf_counter()
-        stage = "input"
-        begin_attempt(out, rec, frame)  # a crash that kills the process is counted (io.results)
-        try:  # everything but writing: a failure here is this frame's, never the run's
-            data = frame_data(dataset, rec, frame, camera, scene, config)
-            stage = "fit"
-            fit = fit_frame(model, data, config)
-            result = to_result(model, fit, camera)
-            stage = "check"
-            problems = plausibility_problems(model, fit.params, result, data, limits) if limits else []
-            if problems:
-                raise ImplausibleResult("; ".join(problems))
-        except BaseException as exc:
-            if not frame_fault(exc):
-                end_attempt(out, rec, frame)  # the user stopped the run: not the frame's fault
-                raise
-            why = (f"{dataset.keypoints_path(rec, frame)}: implausible result: {exc}"
-                   if isinstance(exc, ImplausibleResult) else failure_reason(exc, dataset.keypoints_path(rec, frame)))
-            write_frame_failure(out, rec, frame, why, stage=stage, exception=type(exc).__name__)
+        fit, result, stage, why = attempt_frame(dataset, rec, frame, model, config, camera, scene, out, limits)
+        if result is None:
             summary.failed.append((frame, why))
             manifest.set(frame, "failed", reason=why, stage=stage, finished=_now())
             manifest.write()
