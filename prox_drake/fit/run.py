@@ -39,6 +39,7 @@ from prox_drake.fit.config import FitConfig
 from prox_drake.fit.frame import FrameData, FrameFit, fit_frame, scene_box
 from prox_drake.fit.terms import prox_joint_weights
 from prox_drake.io import FrameResult, ProxDataset, write_frame_result
+from prox_drake.io.depth import points_to_world
 from prox_drake.io.results import (
     begin_attempt,
     end_attempt,
@@ -210,7 +211,9 @@ def frame_data(dataset: ProxDataset, rec: str, frame: str, camera, scene, config
     kp = dataset.keypoints(rec, frame)
     depth = None
     if config.uses_depth:
-        depth = dataset.depth_points_world(rec, frame)
+        # The recording's camera, not dataset.depth_points_world's: that re-reads and re-checks
+        # cam2world for every frame.
+        depth = points_to_world(dataset.depth_points(rec, frame), camera)
     return FrameData(keypoints=kp.body, camera=camera, scene=scene if config.uses_scene else None,
                      depth_points_W=depth, name=str(kp.path), landmarks=dict(kp.landmarks))
 
