@@ -24,15 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
+from prox_drake.body.model import BODY25_NAMES
 from prox_drake.eval.evaluation import frame_numbers
 from prox_drake.io.results import read_frame_result, result_frames
 
 DPI = 100
-BODY25_NAMES = (
-    "Nose", "Neck", "RShoulder", "RElbow", "RWrist", "LShoulder", "LElbow", "LWrist", "MidHip", "RHip", "RKnee",
-    "RAnkle", "LHip", "LKnee", "LAnkle", "REye", "LEye", "REar", "LEar", "LBigToe", "LSmallToe", "LHeel",
-    "RBigToe", "RSmallToe", "RHeel",
-)
 
 
 def _pyplot():
