@@ -37,6 +37,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from prox_drake.cli import EXIT_FAILED_FRAMES, EXIT_OK, run_main
 from prox_drake.cli_config import parse_args as parse_with_config
 from prox_drake.cli_config import section
 from prox_drake.errors import InputError
@@ -89,8 +90,6 @@ def parse_args(argv=None):
 
 
 def main(argv=None) -> int:
-    from prox_drake.cli import run_main
-
     return run_main(lambda: _run(parse_args(argv), argv))  # a bad --config file is an error line too
 
 
@@ -142,7 +141,7 @@ def _run(args, argv) -> int:
             print(f"  {len(summary.failed_before)} frame(s) failed in an earlier run (--retry-failed refits them; "
                   f"reasons in {args.out / rec / 'run_manifest.json'})")
         failed += len(summary.failed) + len(summary.failed_before)
-    return 1 if failed else 0
+    return EXIT_FAILED_FRAMES if failed else EXIT_OK
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from prox_drake.cli import EXIT_FAILED_FRAMES, EXIT_OK, run_main
 from prox_drake.cli_config import parse_args as parse_with_config
 from prox_drake.cli_config import section
 from prox_drake.errors import InputError
@@ -65,8 +66,6 @@ def parse_args(argv=None):
 
 
 def main(argv=None) -> int:
-    from prox_drake.cli import run_main
-
     return run_main(lambda: _run(parse_args(argv), argv))  # a bad --config file is an error line too
 
 
@@ -101,12 +100,9 @@ def _run(args, argv) -> int:
     try:
         summary = run_batch(spec, tasks, executor, retries=args.retries, progress=not args.quiet,
                             header={"argv": list(sys.argv if argv is None else argv), "chunk_size": args.chunk_size})
-    except InputError as exc:  # e.g. OUT holds results of a differently configured run
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    finally:
+    finally:  # a refusal (InputError: OUT holds another configuration's results) is run_main's line
         executor.close()
     for line in summary.lines():
         print(line)
     print(f"manifest: {args.out / 'batch_manifest.json'}")
-    return 1 if summary.failed else 0
+    return EXIT_FAILED_FRAMES if summary.failed else EXIT_OK
