@@ -89,8 +89,10 @@ def prox_pkl_to_result(pkl_path, model, X_WC: np.ndarray | None = None) -> Frame
     """A FrameResult (world frame W when ``X_WC`` is given) rebuilt from a PROX pkl."""
     prox = read_prox_pkl(pkl_path)
     try:
-        params = params_from_prox_params(model, prox, X_WC)
+        params = params_from_prox_params(model, prox, X_WC, pkl_path)
         out = model.forward(params)
+    except InputError:
+        raise
     except ValueError as exc:
         raise InputError(pkl_path, f"cannot rebuild the body ({exc})") from None
     return FrameResult(vertices=out.vertices.astype(np.float32), joints=out.joints.astype(np.float32),

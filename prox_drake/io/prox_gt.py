@@ -16,8 +16,8 @@ keypoints to W and writes them with ``write_ground_truth`` (model ``"smplx"``; n
 labels: the evaluator then labels GT vertices within 2 cm of the scene).  Frames with NaN
 parameters (HuMoR notes some PROX fits have them) or unreadable pkls are reported and skipped.
 
-``params_from_prox_pkl`` is the one mapping from a PROX-style pkl dict to our SMPL-X
-``BodyParams``; the reverse (our parameters -> a PROX pkl) belongs beside it.
+The pkl dict -> ``BodyParams`` mapping and its checks are ``io.prox_params.pkl_body_params``,
+beside the reverse mapping (our parameters -> a PROX pkl).
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ from prox_drake.errors import InputError
 from prox_drake.io.calibration import read_cam2world
 from prox_drake.io.dataset import scene_of
 from prox_drake.io.ground_truth import ground_truth_dir, write_ground_truth
+from prox_drake.io.prox_params import pkl_body_params
 from prox_drake.io.results import read_prox_pkl
 from prox_drake.paths import atomic_write_json
 
@@ -40,37 +41,13 @@ FRAMES = ("auto", "vicon", "camera", "world")
 
 
 def params_from_prox_pkl(model, pkl: dict, path: str | os.PathLike | None = None):
-    """Our SMPL-X ``BodyParams`` from a PROX-style pkl dict (PROX / SMPLify-X results, MoSh++ fits).
+    """Our SMPL-X ``BodyParams`` from a PROX-style pkl dict (MoSh++ fits), in the pkl's own frame.
 
-    Args:
-        model: a ``prox_drake.body.smplx.SmplxModel`` (its ``n_betas``, ``n_expression`` and
-            ``num_pca_comps`` must match the pkl's).
-        pkl: key -> array as read by ``io.results.read_prox_pkl`` (each (1, n) or (n,)); keys
-            as ``SmplxModel.params_from_prox`` (``betas`` or ``beta``, ``global_orient``,
-            ``transl``, ``body_pose`` 63 axis-angle, hand poses as PCA coefficients or 45
-            axis-angle values, ``jaw_pose``, ``leye_pose``, ``reye_pose``, ``expression``);
-            missing keys are zero.  The parameters stay in the pkl's own frame.
-        path: the pkl's file, named in errors.
-
-    Raises:
-        InputError naming ``path`` on non-finite values or sizes the model does not take.
+    ``io.prox_params.pkl_body_params`` (shared with ``convert_results``): keys as
+    ``SmplxModel.params_from_prox`` (missing keys are zero); InputError naming ``path`` on
+    non-finite values or sizes the model does not take.
     """
-    used = ("betas", "beta", "global_orient", "transl", "body_pose", "left_hand_pose", "right_hand_pose",
-            "jaw_pose", "leye_pose", "reye_pose", "expression")
-    values = {}
-    for key in used:
-        if key in pkl and pkl[key] is not None:
-            try:
-                v = np.asarray(pkl[key], dtype=float)
-            except (TypeError, ValueError):
-                raise InputError(path, f"{key!r} is not numeric") from None
-            if not np.all(np.isfinite(v)):
-                raise InputError(path, f"{key!r} holds NaN or infinite values")
-            values[key] = v
-    try:
-        return model.params_from_prox(values)
-    except ValueError as exc:
-        raise InputError(path, f"{exc} (set the model's n_betas / n_expression / num_pca_comps to the pkl's)") from None
+    return pkl_body_params(model, pkl, path)
 
 
 def read_transform(path: str | os.PathLike) -> np.ndarray:

@@ -34,9 +34,12 @@ written: we fit the body pose directly and have no VPoser.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from prox_drake.body.model import BodyParams
+from prox_drake.errors import InputError
 from prox_drake.rotations import log, rodrigues
 
 _HAND_ROWS = {"left": np.arange(25, 40), "right": np.arange(40, 55)}
@@ -113,15 +116,42 @@ def smplx_prox_params(model, params: BodyParams, X_WC: np.ndarray | None = None)
     return {k: v.astype(np.float32) for k, v in out.items()}
 
 
-def params_from_prox_params(model, prox: dict, X_WC: np.ndarray | None = None) -> BodyParams:
-    """BodyParams in W from a PROX pkl dict (ours or PROX's own fits).
+PARAM_KEYS = ("betas", "beta", "global_orient", "transl", "body_pose", "left_hand_pose", "right_hand_pose",
+              "jaw_pose", "leye_pose", "reye_pose", "expression")
+
+
+def pkl_body_params(model, prox: dict, path: str | os.PathLike | None = None) -> BodyParams:
+    """``model.params_from_prox`` of a PROX-style pkl dict, in the pkl's own frame, with its values
+    checked: InputError naming ``path`` on non-numeric or non-finite values (HuMoR notes some
+    PROX fits hold NaN) or sizes the model does not take.  Keys: ``PARAM_KEYS`` (missing: zero).
+    """
+    values = {}
+    for key in PARAM_KEYS:
+        if key in prox and prox[key] is not None:
+            try:
+                v = np.asarray(prox[key], dtype=float)
+            except (TypeError, ValueError):
+                raise InputError(path, f"{key!r} is not numeric") from None
+            if not np.all(np.isfinite(v)):
+                raise InputError(path, f"{key!r} holds NaN or infinite values")
+            values[key] = v
+    try:
+        return model.params_from_prox(values)
+    except ValueError as exc:
+        raise InputError(path, f"{exc} (set the model's n_betas / n_expression / num_pca_comps to the pkl's)") from None
+
+
+def params_from_prox_params(model, prox: dict, X_WC: np.ndarray | None = None,
+                            path: str | os.PathLike | None = None) -> BodyParams:
+    """BodyParams in W from a PROX pkl dict (ours or PROX's own fits), checked by
+    ``pkl_body_params`` (errors name ``path``).
 
     The pkl's body is in the colour camera frame C (PROX); ``X_WC`` moves it to W (None:
     keep the pkl's frame).  A non-identity ``camera_rotation`` / ``camera_translation``
     (a PROX run with a free camera, never ours) is applied first, as PROX's projection
     does (``p = R v + t``).  Keys and hand handling: ``SmplxModel.params_from_prox``.
     """
-    p = model.params_from_prox(prox)
+    p = pkl_body_params(model, prox, path)
     X = np.eye(4)
     if "camera_rotation" in prox:
         X[:3, :3] = np.asarray(prox["camera_rotation"], float).reshape(3, 3)
@@ -134,4 +164,4 @@ def params_from_prox_params(model, prox: dict, X_WC: np.ndarray | None = None) -
     return p
 
 
-__all__ = ["params_from_prox_params", "smplx_prox_params"]
+__all__ = ["params_from_prox_params", "pkl_body_params", "smplx_prox_params"]
