@@ -155,9 +155,8 @@ def _run_locked(spec, tasks, executor, retries, progress, header, task_fn, out, 
             todo.append(task)
             frames_todo[task.task_id] = len(missing)
             manifest.add(task, "pending", frames_todo=len(missing))
-        elif task.failed(out):
-            errors = {f: (read_frame_failure(out, task.recording, f) or {}).get("reason", "failed")
-                      for f in task.failed(out)}
+        elif failed := task.failed(out):
+            errors = {f: (read_frame_failure(out, task.recording, f) or {}).get("reason", "failed") for f in failed}
             error = f"{len(errors)} frame(s) failed in an earlier run (--retry-failed refits them)"
             manifest.add(task, "failed", error=error, frame_errors=errors)
             summary.failed.append(task.task_id)
@@ -208,10 +207,12 @@ def _run_locked(spec, tasks, executor, retries, progress, header, task_fn, out, 
             else:
                 error = outcome.error
                 # What the attempts left on disk: their finished frames are kept and named.
-                done_now = [f for f in task.frames if f not in task.missing(out) and f not in task.failed(out)]
+                # (each of missing() / failed() checks every frame's files: once per task, not per frame)
+                missing, failed = set(task.missing(out)), task.failed(out)
+                done_now = [f for f in task.frames if f not in missing and f not in failed]
                 manifest.add(task, "failed", error=error, traceback=outcome.traceback, frames_with_result=done_now,
                              frame_errors={f: (read_frame_failure(out, task.recording, f) or {}).get("reason", "")
-                                           for f in task.failed(out)}, **fields)
+                                           for f in failed}, **fields)
             if error is None:
                 summary.done.append(task.task_id)
             else:
