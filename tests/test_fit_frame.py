@@ -215,15 +215,3 @@ def test_scene_depth_search_returns_the_seat_depth_first(model, scene, camera):
               for p in found]
     assert abs(scales[0] - 1.0) < 0.03
     assert min(abs(a - b) for i, a in enumerate(scales) for b in scales[i + 1:]) >= 0.05 * 1.15 - 1e-9
-
-
-def test_depth_trial_keeps_a_feasible_candidate(model, scene, camera):
-    """With ``depth_candidates`` > 1 the scene stage is preceded by a named depth trial and
-    the fit still ends outside the furniture."""
-    gt = _seated(model, scene)
-    config = FitConfig(mode="prox", depth_candidates=2)
-    fit = fit_frame(model, FrameData(_observe(model, gt, camera, noise=2.0), camera, scene=scene), config)
-    names = [name for name, _ in fit.stages]
-    assert "scene depth trial" in names and "kept" in dict(fit.stages)["scene depth trial"].status
-    d = scene.sdf.query(model.forward(fit.params).vertices)
-    assert d.min() > -config.penetration_tolerance - 2e-3

@@ -66,7 +66,8 @@ from prox_drake.body.landmarks import HEAD_TOP_BAND, LANDMARK_NAMES, UPPER_NECK_
 from prox_drake.camera import Camera
 from prox_drake.fit import terms as T
 from prox_drake.fit.config import FitConfig, SolverConfig, Stage
-from prox_drake.fit.frame import FrameData, _stage_terms, fit_frame
+from prox_drake.fit.context import frame_terms
+from prox_drake.fit.frame import FrameData, fit_frame, stage_problem
 from prox_drake.fit.run import load_scene_for
 from prox_drake.fit.state import FitState
 from prox_drake.io import ProxDataset, read_ground_truth
@@ -155,8 +156,21 @@ def test_formats_fit_like_body25(datasets, model, body25_fits, fmt):
     print(f"\n{fmt}: V2V to the BODY_25 fit {', '.join(f'{e:.1f}' for e in v2v)} mm")
     if fmt in ("body25b", "coco_wholebody"):  # every BODY_25 point but the two midpoints
         assert max(v2v) < 15.0
-    else:  # no feet (and for MPII no face): the depth along the ray moves (module docstring)
+    elif fmt == "coco17":  # no feet: the depth along the ray moves (module docstring)
         assert max(v2v) < 200.0
+    else:
+        # MPII-16 (no face, no feet): in rgb mode its own objective has its optimum 0.3 m along
+        # the camera ray from the BODY_25 fit on the seated frame (measured: the MPII terms cost
+        # 477 at its fit, 534 at the BODY_25 fit's parameters), so the property is the
+        # solver's: it ends no costlier on its own terms than the BODY_25 answer would be.
+        for frame in body25_fits:
+            own, ref_params = _fit(model, sets[fmt], rec, frame, landmarks=False)[1], _fit(model, sets["body25"], rec, frame)[1]
+            camera = sets[fmt].camera(sets[fmt].scene_of(rec))
+            data = FrameData(sets[fmt].keypoints(rec, frame).body, camera)
+            config = FitConfig(mode="rgb", stages=QUICK, solver=SolverConfig(name="gn"))
+            problems = [stage_problem(model, p, QUICK[-1], data, config) for p in (own.params, ref_params.params)]
+            cost = [sum(prob.cost_terms(prob.x0).values()) for prob in problems]
+            assert cost[0] <= cost[1] * (1 + 1e-6), cost
 
 
 @pytest.mark.parametrize("missing", [("Nose",), ("LBigToe", "LSmallToe", "LHeel", "RBigToe", "RSmallToe", "RHeel"),
@@ -310,6 +324,6 @@ def test_landmarks_round_trip_and_reach_the_fit(tmp_path, model, fmt):
         layout = FitLayout(model, default_layout_spec(model))
         state = FitState(model, layout, model.rest_params())
         for landmarks, n in ((read.landmarks, expected), ({"HeadTop": [1.0, 2.0, 0.0], "Chin": [1.0, 2.0, 1.0]}, 0)):
-            costs, _, _ = _stage_terms(model, state, layout, stage, FrameData(read.body, camera, landmarks=landmarks),
+            costs, _, _ = frame_terms(model, state, layout, stage, FrameData(read.body, camera, landmarks=landmarks),
                                        FitConfig(mode="rgb"), {"depth": 3.0})
             assert sum(c.name == "E_J landmarks" for c in costs) == n

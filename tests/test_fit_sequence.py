@@ -23,6 +23,15 @@ REPO = Path(__file__).resolve().parent.parent
 SEED = 7  # synthetic data seed of this module
 
 
+
+def _win(model, n_frames):
+    """A window's variable bookkeeping: the FitProblem of n frames with every variable free."""
+    from prox_drake.fit.context import stage_layout
+    from prox_drake.fit.problem import FitProblem
+
+    _, stage = S.window_config(S.SequenceConfig())
+    return FitProblem(model, stage_layout(model, stage), [model.rest_params()] * n_frames)
+
 @pytest.fixture(scope="module")
 def model():
     return load_body_model("anny")
@@ -30,7 +39,7 @@ def model():
 
 # ----------------------------------------------------------------------------- Jacobians
 def _window_states(model, rng, n_frames):
-    win = S._Window(model, n_frames, model.n_shape)
+    win = _win(model, n_frames)
     base = model.rest_params()
     states = [FitState(model, win.layout, base) for _ in range(n_frames)]
     x = np.zeros(win.size)
@@ -257,8 +266,8 @@ def test_window_cost_centres_each_prior_on_the_nearest_mode(model, walk):
         p.pose = start_pose(model, "sit") + 0.01
     # The same seated bodies scored in a problem whose priors were centred from the standing
     # bases pay ~1.5 rad per leg joint; window_cost centres them on the sit mode instead.
-    built = S.window_problem(model, data, stand, cfg, x0=S._Window(model, 3, model.n_shape).pack(sit))
-    from_stand = sum(float(r @ r) for r, _ in (b.residuals(built.x0) for b in built.cost_blocks))
+    built = S.window_problem(model, data, stand, cfg)
+    from_stand = sum(float(r @ r) for r, _ in (b.residuals(built.pack(sit)) for b in built.cost_blocks))
     own = S.window_cost(model, data, sit, cfg)
     assert own < from_stand
     assert S.window_cost(model, data, stand, cfg) == pytest.approx(
@@ -266,28 +275,16 @@ def test_window_cost_centres_each_prior_on_the_nearest_mode(model, walk):
                                       for b in S.window_problem(model, data, stand, cfg).cost_blocks)))
 
 
-def test_mode_seed_slides_free_frames_along_their_camera_rays(model, walk):
+def test_window_candidates_keep_the_cheapest_feasible_solution(model, walk):
     from prox_drake.body.start_poses import start_pose
 
-    cfg = S.SequenceConfig(frame=walk["cfg"], init_sigma=0.0)
+    cfg = S.SequenceConfig(frame=walk["cfg"], window=4, iterations=3, rounds=1, candidate_iterations=0)
     data, seed = walk["data"][:4], walk["init"][:4]
-    out = S.mode_seed(model, data, seed, cfg, "sit", fixed={0})
-    assert out[0] is seed[0]  # pinned frames are kept
-    cam = data[0].camera.p_WC
-    for p, q in zip(seed[1:], out[1:]):
-        assert np.allclose(q.pose, start_pose(model, "sit")) and np.allclose(q.global_rotation, p.global_rotation)
-        a, b = p.translation - cam, q.translation - cam  # ANNY: root offset zero
-        assert np.linalg.norm(np.cross(a, b)) < 1e-9 * np.linalg.norm(a) * np.linalg.norm(b)  # same ray
-        assert 0.7 < (b @ a) / (a @ a) < 1.35  # within the depth search's scales
-    smooth = S.mode_seed(model, data, seed, cfg.with_(init_sigma=2.0), "sit")
-    assert all(np.allclose(q.pose, start_pose(model, "sit")) for q in smooth)  # smoothing keeps a common pose
-
-
-def test_window_candidates_keep_the_cheapest_feasible_solution(model, walk):
-    cfg = S.SequenceConfig(frame=walk["cfg"], window=4, iterations=3, rounds=1, mode_candidates=("sit",),
-                           candidate_iterations=0)
-    data, seed = walk["data"][:4], walk["init"][:4]
-    params, report = S.fit_window_candidates(model, data, seed, cfg)
+    seated = [p.copy() for p in seed]
+    for p in seated:
+        p.pose = start_pose(model, "sit")
+    tracked = {"sit": seated}
+    params, report = S.fit_window_candidates(model, data, seed, cfg, tracked=tracked)
     assert set(report.candidates) == {"seed", "sit"} and report.candidate in report.candidates
     assert report.candidates[report.candidate] == min(report.candidates.values()) or report.max_violation > 1e-3
     assert S.window_cost(model, data, params, cfg) == pytest.approx(report.candidates[report.candidate])
@@ -295,10 +292,10 @@ def test_window_candidates_keep_the_cheapest_feasible_solution(model, walk):
     assert report.candidate == "seed"
     # Screened: each seed gets a 1-iteration solve, the winner then the full one, which only
     # lowers the cost it was chosen by.
-    screened, rep = S.fit_window_candidates(model, data, seed, cfg.with_(candidate_iterations=1))
+    screened, rep = S.fit_window_candidates(model, data, seed, cfg.with_(candidate_iterations=1), tracked=tracked)
     assert rep.candidate == "seed" and rep.candidates["sit"] > rep.candidates["seed"]
     assert S.window_cost(model, data, screened, cfg) <= rep.candidates["seed"] * (1 + 1e-6)
-    one, _ = S.fit_window_candidates(model, data, seed, cfg.with_(mode_candidates=()))
+    one, _ = S.fit_window_candidates(model, data, seed, cfg)
     assert all(np.allclose(a.translation, b.translation) for a, b in zip(one, params))
 
 
@@ -347,21 +344,22 @@ def test_window_candidates_skip_seeds_that_repeat_one_already_listed(model, walk
 
 
 def test_window_program_for_reference_solvers(model, walk):
-    from prox_drake.fit.sequence_program import build_window_program, solve_window_program
+    from prox_drake.fit.core import SceneRows
+    from prox_drake.fit.solve import solve
 
     cfg = S.SequenceConfig(frame=walk["cfg"])
     problem = S.window_problem(model, walk["data"][:3], walk["init"][:3], cfg)
-    wp = build_window_program(problem)
-    names = [b.evaluator().get_description() for b in wp.prog.GetAllCosts()]
-    names += [b.evaluator().get_description() for b in wp.prog.GetAllConstraints()]
+    SceneRows(problem, [0, 1, 2]).place(problem.x0)  # the rows a round places
+    names = [b.evaluator().get_description() for b in problem.prog.GetAllCosts()]
+    names += [b.evaluator().get_description() for b in problem.prog.GetAllConstraints()]
     assert all(names) and "E_J keypoints [frame 2]" in names and "smooth keypoints [frame 0]" in names
     assert "contact static [frame 1]" in names and "penetration [frame 0]" in names
-    assert "joint limits [frame 1]" in names and "prior shape" in names
-    per_frame = [b for b in wp.prog.GetAllCosts() if b.evaluator().get_description() == "E_J keypoints [frame 1]"]
-    assert len(per_frame) == 1 and len(per_frame[0].variables()) == problem.win.layout.size  # frame 1 + shape
-    f0 = sum(float(r @ r) for r, _ in (b.residuals(problem.x0) for b in problem.cost_blocks))
-    report = solve_window_program(wp, solver="snopt", options={"Major iterations limit": 5})
-    assert report.solver == "snopt" and report.x.shape == (problem.win.size,)
+    assert "joint and shape limits" in names and "prior shape" in names
+    per_frame = [b for b in problem.prog.GetAllCosts() if b.evaluator().get_description() == "E_J keypoints [frame 1]"]
+    assert len(per_frame) == 1 and len(per_frame[0].variables()) == problem.layout.size  # frame 1 + shape
+    f0 = sum(problem.cost_terms(problem.x0).values())
+    report = solve(problem, "snopt", iterations=5)
+    assert report.solver == "snopt" and report.x.shape == (problem.size,)
     assert sum(report.cost_terms.values()) < 0.5 * f0 and report.max_violation < 1e-3
 
 

@@ -16,6 +16,15 @@ from prox_drake.io.dataset import frame_numbers, frame_timestamps, frame_times
 H30 = 1.0 / 30.0
 
 
+
+def _win(model, n_frames):
+    """A window's variable bookkeeping: the FitProblem of n frames with every variable free."""
+    from prox_drake.fit.context import stage_layout
+    from prox_drake.fit.problem import FitProblem
+
+    _, stage = S.window_config(S.SequenceConfig())
+    return FitProblem(model, stage_layout(model, stage), [model.rest_params()] * n_frames)
+
 @pytest.fixture(scope="module")
 def model():
     return load_body_model("anny")
@@ -68,7 +77,7 @@ def test_frame_times_without_timestamps_are_frame_number_over_fps():
 
 # ----------------------------------------------------------------------------- the terms
 def _window(model, rng, n_frames):
-    win = S._Window(model, n_frames, model.n_shape)
+    win = _win(model, n_frames)
     states = [FitState(model, win.layout, model.rest_params()) for _ in range(n_frames)]
     x = np.zeros(win.size)
     x[: model.n_shape] = model.default_shape

@@ -85,16 +85,25 @@ class SolverConfig:
         polish_iterations: iteration limit of the polish (gn+snopt, gn+ipopt).
         options: extra solver options (Drake option keys of that solver).
         feasibility: constraint violation above which a binding is reported violated.
+        stage_time_limit: seconds one stage may take (all its active-set rounds); the solver
+            then returns its best feasible point with the status "time limit".  None: no limit.
+        frame_time_limit: seconds a whole frame may take; later stages get what is left.
     """
 
     name: str = "gn"
     options: tuple = ()
     feasibility: float = 1e-4
     polish_iterations: int = 15
+    stage_time_limit: float | None = 10.0
+    frame_time_limit: float | None = 30.0
 
     def __post_init__(self):
         if self.name not in SOLVERS:
             raise ValueError(f"solver must be one of {SOLVERS}, got {self.name!r}")
+        for key in ("stage_time_limit", "frame_time_limit"):
+            v = getattr(self, key)
+            if v is not None and not v > 0:
+                raise ValueError(f"{key} must be a positive number of seconds or None, got {v!r}")
 
 
 @dataclass(frozen=True)

@@ -14,47 +14,44 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from prox_drake.body import BODY25_NAMES, BodyModel, BodyParams, FitLayout, LayoutSpec
-from prox_drake.body.contact import contact_union
+from prox_drake.body import BODY25_NAMES, BodyModel, BodyParams
 from prox_drake.body.start_poses import start_pose
 from prox_drake.camera import Camera
 from prox_drake.errors import NoPersonError
 from prox_drake.fit import terms as T
+from prox_drake.fit.active_set import (  # noqa: F401  (re-exported: the frame fit's active set)
+    ACTIVE_SLACK,
+    EXACT_ROUNDS,
+    ActiveSet,
+    ScanCheck,
+    scan_check,
+    scan_rows,
+    screened_rows,
+)
 from prox_drake.fit.config import FitConfig, Stage
-from prox_drake.fit.gn import MERIT_WEIGHT, solve_gauss_newton
-from prox_drake.fit.blocks import frame_blocks
-from prox_drake.fit.lbfgs import solve_lbfgs, total_cost
-from prox_drake.fit.limb_trial import ARM_CHAIN, limb_depth_trial
-from prox_drake.fit.priors import AnatomicalPosePrior, AnnyShapePrior
-from prox_drake.fit.program import SolveReport, build_program, solve
-from prox_drake.fit.state import FitState
+from prox_drake.fit.context import (  # noqa: F401  (re-exported for callers of the frame fit)
+    FrameData,
+    _sample_set,
+    body_samples,
+    depth_context,
+    farthest_point_sample,
+    frame_terms,
+    max_penetration,
+    nearest_pose_mode,
+    observed_landmarks,
+    replace_pose,
+    scene_box,
+    scene_context,
+    stage_layout,
+    world_up,
+)
+from prox_drake.fit.core import build_problem, solve_rounds
+from prox_drake.fit.report import SolveReport
+from prox_drake.fit.solve import POLISH
 from prox_drake.rotations import log, rodrigues
 
 _IDX = {n: i for i, n in enumerate(BODY25_NAMES)}
-
-
-@dataclass
-class FrameData:
-    """Inputs of one frame.
-
-    Attributes:
-        keypoints: (25, 3) OpenPose BODY_25 (x px, y px, confidence).
-        camera: the colour camera (X_WC, intrinsics).
-        scene: a ``prox_drake.scene.Scene`` (sdf, mesh) or None.
-        depth_points_W: (M, 3) body-masked depth points in world coordinates, or None.
-        name: label for messages (the keypoint file).
-        landmarks: the keypoint format's points BODY_25 lacks (``Keypoints2D.landmarks``:
-            name -> (3,) x px, y px, confidence), fitted to the body model's landmarks of
-            those names (``body/landmarks.py``) in the stages on all keypoints; names the
-            model does not define are ignored.
-    """
-
-    keypoints: np.ndarray
-    camera: Camera
-    scene: object = None
-    depth_points_W: np.ndarray | None = None
-    name: str = ""
-    landmarks: dict | None = None
+ARM_CHAIN = ("Shoulder", "Elbow", "Wrist")  # BODY_25 keypoints of an arm, without the side letter
 
 
 @dataclass
@@ -74,7 +71,6 @@ class FrameFit:
     time: float = 0.0
     success: bool = False
     orientation: str = "front"
-    limb_trials: list = field(default_factory=list)
     exact: "ScanCheck | None" = None
 
     @property
@@ -90,87 +86,14 @@ class FrameFit:
             "success": self.success, "time": self.time, "iterations": self.iterations,
             "orientation": self.orientation, "max_violation": self.max_violation,
             "exact_max_penetration": None if self.exact is None else self.exact.depth,
-            "limb_trials": [f"{t.side} {t.flip}: {t.cost:.1f} vs {t.base_cost:.1f}{' (kept)' if t.kept else ''}"
-                            for t in self.limb_trials],
             "stages": [{"stage": n, "solver": r.solver, "status": r.status, "success": r.success,
                         "iterations": r.iterations, "time": r.time, "cost_terms": r.cost_terms,
                         "max_violation": r.max_violation, "violated": r.violated} for n, r in self.stages],
         }  # fmt: skip
 
 
-# ----------------------------------------------------------------------------- helpers
-def farthest_point_sample(points: np.ndarray, k: int, seed: int = 0) -> np.ndarray:
-    """Indices of ``k`` points spread by farthest-point sampling (deterministic)."""
-    n = len(points)
-    if k >= n:
-        return np.arange(n)
-    chosen = np.empty(k, dtype=int)
-    chosen[0] = seed % n
-    d = np.linalg.norm(points - points[chosen[0]], axis=1)
-    for i in range(1, k):
-        chosen[i] = int(np.argmax(d))
-        d = np.minimum(d, np.linalg.norm(points - points[chosen[i]], axis=1))
-    return np.sort(chosen)
-
-
-_SAMPLES: dict = {}
-
-
-def body_samples(model: BodyModel, key: str, ids: np.ndarray, k: int) -> np.ndarray:
-    """A cached farthest-point subsample (vertex ids) of ``ids`` on the rest mesh."""
-    cache_key = (model.cache_token, key, k, len(ids))
-    if cache_key not in _SAMPLES:
-        rest = model.forward(model.rest_params()).vertices
-        _SAMPLES[cache_key] = ids[farthest_point_sample(rest[ids], k)]
-    return _SAMPLES[cache_key]
-
-
-_SAMPLE_SETS: dict = {}
-
-
-def _sample_set(model: BodyModel, key: str, ids: np.ndarray, k: int):
-    """A cached farthest-point subsample as (PointSet, rest normals (k, 3))."""
-    cache_key = (model.cache_token, key, k, len(ids))
-    if cache_key not in _SAMPLE_SETS:
-        sub = body_samples(model, key, ids, k)
-        _SAMPLE_SETS[cache_key] = (model.vertex_points(sub), T.rest_vertex_normals(model, sub))
-    return _SAMPLE_SETS[cache_key]
-
-
-def scene_context(model: BodyModel, config: FitConfig) -> dict:
-    """Scene-term inputs shared by every frame: contact vertices (with rest normals) and the
-    candidates for non-penetration rows."""
-    surface = model.surface_ids
-    parts = [p for p in config.contact_parts if p in model.contact_sets]
-    union = contact_union(model.contact_sets, parts) if parts else surface[:1]
-    points, normals = _sample_set(model, "contact", union, 600)
-    return {"contact_points": points, "contact_normals": normals,
-            "pen_candidates": body_samples(model, "penetration", surface, config.penetration_vertices)}
-
-
-def depth_context(model: BodyModel, config: FitConfig, points_W: np.ndarray) -> dict:
-    """E_D inputs of one frame: the depth points (subsampled to ``config.depth_points``, fixed
-    seed) and the candidate body vertices with their rest normals."""
-    pts = np.asarray(points_W, float)
-    if len(pts) > config.depth_points:
-        pts = pts[np.random.default_rng(0).choice(len(pts), config.depth_points, replace=False)]
-    body, normals = _sample_set(model, "depth", model.surface_ids, 2000)
-    return {"depth_points": pts, "depth_body": body, "depth_normals": normals}
-
-
-def _stage_layout(model: BodyModel, stage: Stage) -> FitLayout:
-    joints = tuple((n, "xyz") for n in model.body_joints) if stage.free_body else ()
-    return FitLayout(model, LayoutSpec(
-        joints=joints, free_global_rotation=stage.free_global, free_translation=stage.free_translation,
-        free_shape=tuple(range(model.n_shape)) if stage.free_shape else (),
-    ))  # fmt: skip
-
 
 # ----------------------------------------------------------------------------- initialisation
-def _world_up(camera: Camera) -> np.ndarray:
-    return np.array([0.0, 0.0, 1.0])  # PROX scans and our synthetic scenes are z-up
-
-
 def initial_params(model: BodyModel, data: FrameData, config: FitConfig) -> list[tuple[str, BodyParams, float]]:
     """Candidate starts: (label, params, camera depth of the root).
 
@@ -211,7 +134,7 @@ def initial_params(model: BodyModel, data: FrameData, config: FitConfig) -> list
         depth = float(axis @ (centre_W - cam.p_WC))
     depth = max(depth, config.min_depth + 0.1)
 
-    up = _world_up(cam)
+    up = world_up(cam)
     to_cam = cam.p_WC - centre_W
     facing = to_cam - (to_cam @ up) * up
     facing /= np.linalg.norm(facing)
@@ -324,128 +247,8 @@ def _lying_head_direction(kp, cam: Camera, depth: float, up: np.ndarray, max_til
     return None if n < 1e-6 else h / n
 
 
-# ----------------------------------------------------------------------------- terms per stage
-def _ignored_keypoints(keypoints: np.ndarray, config: FitConfig) -> tuple[str, ...]:
-    """``config.ignored_keypoints``, but the hips count when MidHip is not detected: PROX
-    ignores them because MidHip observes the pelvis (and hip annotations are ambiguous);
-    without MidHip (a missed detection, or a format without it) they are the only pelvis
-    observation, and ignoring them lets the body drift along the camera ray."""
-    if np.asarray(keypoints)[_IDX["MidHip"], 2] > 0:
-        return tuple(config.ignored_keypoints)
-    return tuple(n for n in config.ignored_keypoints if n not in ("LHip", "RHip"))
 
-
-def observed_landmarks(model: BodyModel, data: FrameData) -> tuple[str, ...]:
-    """Names of ``data.landmarks`` the model defines and the detector saw (confidence > 0),
-    in the model's ``landmark_names`` order."""
-    got = data.landmarks or {}
-    return tuple(n for n in getattr(model, "landmark_names", ()) if n in got and np.asarray(got[n], float)[2] > 0)
-
-
-def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: FitConfig, ctx: dict):
-    costs, constraints, linear = [], [], []
-    # The camera stage uses the torso alone (hips included, as PROX's init_joints_idxs).
-    weights = (T.prox_joint_weights((), only=T.TORSO_KEYPOINTS) if stage.keypoints == "torso"
-               else T.prox_joint_weights(_ignored_keypoints(data.keypoints, config)))
-    costs.append(T.KeypointReprojection(data.camera, data.keypoints, weights, sigma=config.keypoint_sigma,
-                                        weight=stage.data_weight))
-    names = observed_landmarks(model, data) if stage.keypoints == "all" else ()
-    if names:
-        obs = np.array([data.landmarks[n] for n in names], float)
-        costs.append(T.KeypointReprojection(data.camera, obs, np.ones(len(names)), sigma=config.keypoint_sigma,
-                                            weight=stage.data_weight, points=model.landmark_points(names),
-                                            name="E_J landmarks"))
-    if stage.free_body and stage.pose_prior > 0:
-        if config.pose_prior == "anatomical":
-            costs.append(AnatomicalPosePrior(layout, config=config.pose_prior_config, weight=stage.pose_prior))
-        else:
-            mean = layout.pack(replace_pose(state.base, nearest_pose_mode(model, state.base.pose, config)))
-            costs.append(T.PosePrior(layout, axis_weights=T.pose_axis_weights(layout, config.pose_prior_stiffness),
-                                     mean=mean[layout.variables_of("pose.")], weight=stage.pose_prior))
-    if layout.spec.free_global_rotation and stage.upright_prior > 0 and ctx.get("upright", True):
-        costs.append(T.UprightPrior(layout, model.body_up, _world_up(data.camera), weight=stage.upright_prior))
-    if stage.free_shape and stage.shape_prior > 0:
-        if model.name == "anny" and config.shape_prior == "population":
-            costs.append(AnnyShapePrior(layout, stature=config.stature, gender=config.gender,
-                                        base_shape=state.base.shape, weight=stage.shape_prior))
-        else:  # ANNY's values live in [0, 1] (std 0.15); SMPL-X betas are unit-variance
-            std = 0.15 if model.name == "anny" else 1.0
-            costs.append(T.ShapePrior(layout, mean=model.default_shape, std=np.full(model.n_shape, std),
-                                      weight=stage.shape_prior))
-    spheres = getattr(model, "spheres", None)
-    if stage.free_body and stage.self_contact and config.self_penetration != "off" and spheres is not None:
-        pairs = T.screened_sphere_pairs(spheres, state.at(layout.pack(state.base)).joints()[0])
-        if len(pairs):
-            term = T.SelfPenetration(spheres, pairs)
-            (constraints if config.self_penetration == "constraint" else costs).append(term)
-    root_offset = model.root_offset(state.base)
-    if layout.translation_free:
-        linear.append(T.InFrontOfCamera(data.camera, layout, root_offset, min_depth=config.min_depth))
-        if config.scene_box and data.scene is not None:
-            linear.append(T.InsideBox(layout, root_offset, *scene_box(data.scene)))
-        if stage.depth_anchor > 0:
-            costs.append(T.TranslationAnchor(data.camera, layout, root_offset, ctx["depth"], weight=stage.depth_anchor))
-    if config.uses_depth and stage.depth and data.depth_points_W is not None and len(data.depth_points_W):
-        costs.append(T.DepthScanToMesh(ctx["depth_points"], data.camera, ctx["depth_body"], ctx["depth_normals"],
-                                       rho=config.depth_rho, weight=stage.depth_weight))
-    if config.uses_scene and stage.scene and data.scene is not None:
-        sdf = data.scene.sdf
-        if config.contact:
-            costs.append(T.Contact(sdf, ctx["contact_points"], ctx["contact_normals"], rho=config.contact_rho,
-                                   angle=config.contact_angle, weight=stage.contact_weight,
-                                   average=config.contact_average, max_distance=config.contact_max_distance))
-        if config.penetration != "off":
-            pen = T.Penetration(sdf, ctx["pen_points"], tolerance=config.penetration_tolerance)
-            if config.penetration == "constraint":
-                constraints.append(pen)
-                if ctx.get("scan_points") is not None:  # rows the grid misjudged (ActiveSet)
-                    constraints.append(scan_rows(model, state, data.scene, ctx["scan_points"], config))
-            else:
-                pen.weight = config.penalty_weight
-                costs.append(pen)
-    return costs, constraints, linear
-
-
-def nearest_pose_mode(model, pose: np.ndarray, config: FitConfig) -> np.ndarray:
-    """(J, 3) mean of the L2 pose prior: the mode of ``config.pose_prior_modes`` nearest to
-    ``pose`` (a max-mixture prior, as SMPLify's GMM is evaluated at its best component).
-
-    An L2 prior centred on the standing rest pose charges a seated body ~1.5 rad per leg joint,
-    so a seated start that explains the image better still loses the candidate comparison on
-    total cost; centring each fit on its nearest mode makes that comparison fair.  The mode is
-    chosen once per stage (a switch inside a solve would make the cost non-smooth).
-    """
-    best, best_d = np.zeros_like(pose), None
-    for name in config.pose_prior_modes:
-        try:
-            mode = start_pose(model, name)
-        except ValueError:  # a model without that mode
-            continue
-        d = float(np.sum((pose - mode) ** 2))
-        if best_d is None or d < best_d:
-            best, best_d = mode, d
-    return best
-
-
-def replace_pose(params: BodyParams, pose: np.ndarray) -> BodyParams:
-    out = params.copy()
-    out.pose = np.asarray(pose, float).copy()
-    return out
-
-
-def scene_box(scene, headroom: float = 2.2) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) box (W, m) the root must stay in: the scan's bounding box, raised to at least
-    ``headroom`` above its floor (a scan of a floor and furniture without walls or ceiling
-    still has room for a standing body above it)."""
-    lo, hi = (np.array(b, float) for b in scene.mesh.bounds)
-    hi[2] = max(hi[2], lo[2] + headroom)  # z is up (see _world_up)
-    return lo, hi
-
-
-def _max_penetration(model, params, sdf, ids) -> float:
-    return float(max(-sdf.query(model.forward(params, vertex_ids=ids).vertices).min(), 0.0))
-
-
+# ----------------------------------------------------------------------------- scene entry
 def scene_depth_search(model, params, data: FrameData, config: FitConfig, ctx: dict,
                        scales=np.linspace(0.75, 1.3, 23), k: int = 1, min_gap: float = 0.05) -> list[BodyParams]:
     """Slide the body along the camera ray through its root to the depths the scene supports.
@@ -483,194 +286,17 @@ def scene_depth_search(model, params, data: FrameData, config: FitConfig, ctx: d
     return out
 
 
-def _screened_penetration_points(model, params, sdf, candidates, config, extra=(), exclude=()):
-    """Vertex ids that get a non-penetration row on the grid: candidates within
-    ``screen_distance`` of the scene (or inside it), plus any ``extra`` ids found penetrating
-    after a solve, less the ``exclude`` ids (vertices whose row is on the scan: ``ActiveSet``)."""
-    if len(exclude):
-        keep = ~np.isin(candidates, exclude)
-        candidates = candidates[keep] if keep.any() else candidates
-        extra = np.setdiff1d(extra, exclude)
-    v = model.forward(params, vertex_ids=candidates).vertices
-    d = sdf.query(v)
-    ids = candidates[d < config.screen_distance]
-    if len(extra):
-        ids = np.union1d(ids, extra)
-    if len(ids) == 0:
-        ids = candidates[np.argsort(d)[:10]]
-    return model.vertex_points(ids)
-
-
-# ----------------------------------------------------------------------------- active set
-ACTIVE_SLACK = 1e-3  # m beyond penetration_tolerance before a vertex counts as penetrating
-EXACT_ROUNDS = 2  # re-solves a stage (or window) may spend on rows the grid misjudged
-# Form of the rows of misjudged vertices (``scan_rows``): "exact" (default), "plane" or
-# "correction"; see ``scan_rows`` and benchmarks/RESULTS.md ("Exact check on the scan").
-SCAN_ROWS = "exact"
-
-
-@dataclass
-class ScanCheck:
-    """Exact signed distances of a body's skin vertices to the scan (``Scene.exact``).
-
-    Attributes:
-        depth: deepest penetration on the scan (m, >= 0) over every skin vertex.
-        deep: (n,) skin vertex ids deeper than ``penetration_tolerance`` + ``ACTIVE_SLACK``.
-        beyond: how many skin vertices are deeper than ``exact_limit``.
-        rounds: re-solves spent on rows from the exact check before this check.
-        time: seconds of the query.
-    """
-
-    depth: float
-    deep: np.ndarray
-    beyond: int
-    rounds: int = 0
-    time: float = 0.0
-
-    def infeasible(self, config: FitConfig) -> str | None:
-        """The reason when deeper than ``config.exact_limit`` inside the scan, else None."""
-        if self.depth <= config.exact_limit:
-            return None
-        return (f"infeasible: {self.beyond} vertices up to {1e3 * self.depth:.1f} mm inside the scan after "
-                f"{self.rounds} exact rounds")
-
-
-def scan_check(model: BodyModel, params: BodyParams, scene, config: FitConfig, rounds: int = 0) -> ScanCheck:
-    """Check every skin vertex of ``params`` against the scan's exact signed distance
-    (closest point on the mesh, PROX Eq. 6 pseudo-normal sign: ``scene.exact``)."""
-    t0 = time.perf_counter()
-    ids = model.surface_ids
-    d = scene.exact.query(model.forward(params, vertex_ids=ids).vertices)
-    deep = ids[d < -config.penetration_tolerance - ACTIVE_SLACK]
-    return ScanCheck(depth=float(max(-d.min(), 0.0)), deep=deep, beyond=int((d < -config.exact_limit).sum()),
-                     rounds=rounds, time=time.perf_counter() - t0)
-
-
-class TangentPlanes:
-    """Per-row tangent planes of the scan, in ``SDFGrid.query``'s form (W frame, metres).
-
-    Row i is ``g_i . (p_i - c_i)``: the signed distance to the plane through the closest scan
-    point ``c_i`` with the exact distance gradient ``g_i`` (unit, towards the free side; the
-    pseudo-normal where the closest point is inside a face), both taken at a reference point.
-    At the reference point it equals the exact signed distance; it is linear in p, so it
-    neither flips across the medial surface of a thin part nor lets a vertex through it.
-    ``query`` takes exactly the rows' points, in row order (as ``terms.Penetration`` calls it).
-    """
-
-    def __init__(self, closest: np.ndarray, gradient: np.ndarray):
-        self.closest = np.asarray(closest, float).reshape(-1, 3)
-        self.gradient = np.asarray(gradient, float).reshape(-1, 3)
-
-    def query(self, p_W: np.ndarray, with_gradient: bool = False):
-        p = np.asarray(p_W, float).reshape(-1, 3)
-        if len(p) != len(self.closest):
-            raise ValueError(f"TangentPlanes has {len(self.closest)} rows, queried with {len(p)} points")
-        d = np.einsum("ij,ij->i", p - self.closest, self.gradient)
-        return (d, self.gradient.copy()) if with_gradient else d
-
-
-def scan_rows(model: BodyModel, state: FitState, scene, points, config: FitConfig) -> T.Penetration:
-    """Non-penetration rows of the vertices the grid misjudged (``points``), from the scan.
-
-    Forms (``SCAN_ROWS``), with ``v0`` the vertices at the round's start:
-
-    * "exact" (default): ``d_scan(v) >= -tol``, the scan's exact signed distance with its
-      exact gradient (``PseudoNormalSDF.query``; the pseudo-normal inside a face), evaluated
-      at every iteration, so the closest feature follows the vertex.
-    * "plane": ``g0 . (v - c0) >= -tol``, the scan's tangent plane at ``v0``'s closest point
-      ``c0`` (``TangentPlanes``): exact at ``v0``, linear after, so it cannot flip across the
-      medial surface of a thin part; but a body already straddling that surface gets planes
-      facing both ways.
-    * "correction": ``d_grid(v) + (d_scan(v0) - d_grid(v0)) >= -tol`` (a per-row tolerance),
-      the grid's gradient, which is ~0 where the grid cannot see a thin part.
-
-    Measured (benchmarks/RESULTS.md, "Exact check on the scan"): all three reach the
-    tolerance where the grid misjudges by a centimetre or two; on a slab the grid cannot see
-    (8 cm on a 16^3 grid, the body already at its medial plane) only "exact" did (5.0 mm;
-    "plane" and "correction" stalled at 40 mm).
-    """
-    tol = config.penetration_tolerance
-    if SCAN_ROWS == "exact":
-        return T.Penetration(scene.exact, points, tolerance=tol, name="penetration (scan)")
-    v0 = model.forward(state.base, vertex_ids=points.ids).vertices
-    if SCAN_ROWS == "plane":
-        d0, g0 = scene.exact.query(v0, with_gradient=True)
-        return T.Penetration(TangentPlanes(v0 - d0[:, None] * g0, g0), points, tolerance=tol,
-                             name="penetration (scan)")
-    delta = scene.exact.query(v0) - scene.sdf.query(v0)
-    return T.Penetration(scene.sdf, points, tolerance=tol + delta, name="penetration (scan)")
-
-
-@dataclass
-class ActiveSet:
-    """The non-penetration rows of one body across a stage's (or window's) active-set rounds.
-
-    After each solve ``update`` checks every skin vertex on the grid; vertices deeper than the
-    tolerance (+ ``ACTIVE_SLACK``) that had no row get one (``grid``).  Once the grid finds
-    none (or its rounds are spent), every skin vertex is checked on the scan itself
-    (``scan_check``); vertices the grid accepted but the scan puts deeper get rows on the scan
-    (``scan``, see ``scan_rows``) and replace their grid rows.  Shared by ``fit_frame``'s stages
-    and ``sequence.fit_window`` (one per frame).
-
-    Attributes:
-        grid: ids added to the grid rows; scan: ids with rows on the scan; exact_rounds:
-        re-solves triggered by the scan; check: the last ``ScanCheck`` (at the last solve).
-    """
-
-    grid: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
-    scan: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
-    exact_rounds: int = 0
-    check: ScanCheck | None = None
-
-    def scan_points(self, model: BodyModel):
-        """PointSet of the scan rows, or None."""
-        return model.vertex_points(self.scan) if len(self.scan) else None
-
-    def update(self, model: BodyModel, params: BodyParams, scene, config: FitConfig, rows: np.ndarray | None = None,
-               grid_round: bool = True, exact_rounds: int = 0) -> str | None:
-        """Add the rows ``params`` (the last solve) shows missing; which kind, or None.
-
-        Args:
-            rows: the grid rows the solve had (default: ``grid``); an offender already among
-                them is not added again.
-            grid_round: whether a grid round may still be spent.
-            exact_rounds: how many re-solves the scan may trigger in all (0: check only).
-
-        Returns "grid" or "scan" when rows were added (re-solve), None when the set is final.
-        """
-        if grid_round and self.update_grid(model, params, scene, config, rows):
-            return "grid"
-        if config.exact_check and self.update_scan(model, params, scene, config, self.exact_rounds < exact_rounds):
-            self.exact_rounds += 1
-            return "scan"
-        return None
-
-    def update_grid(self, model: BodyModel, params: BodyParams, scene, config: FitConfig,
-                    rows: np.ndarray | None = None) -> bool:
-        """Add grid rows for skin vertices deeper than the tolerance on the grid that had none
-        (in ``rows``, default ``grid``; vertices with rows on the scan are judged there)."""
-        rows = self.grid if rows is None else rows
-        surface = model.surface_ids
-        d = scene.sdf.query(model.forward(params, vertex_ids=surface).vertices)
-        bad = surface[d < -config.penetration_tolerance - ACTIVE_SLACK]
-        new = np.setdiff1d(np.setdiff1d(bad, rows), self.scan)
-        self.grid = np.union1d(self.grid, new)
-        return len(new) > 0
-
-    def update_scan(self, model: BodyModel, params: BodyParams, scene, config: FitConfig, add: bool = True) -> bool:
-        """Check every skin vertex on the scan (``check``); when ``add``, give the vertices
-        deeper than the tolerance there rows on the scan.  True when rows were added."""
-        self.check = scan_check(model, params, scene, config, self.exact_rounds)
-        new = np.setdiff1d(self.check.deep, self.scan)
-        if not add or len(new) == 0:
-            return False
-        self.scan = np.union1d(self.scan, new)
-        return True
-
 
 def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None,
-              init: BodyParams | None = None) -> FrameFit:
-    """Fit one frame (see module docstring).  ``init`` skips the initialisation (warm start)."""
+              init: BodyParams | None = None, customize=None) -> FrameFit:
+    """Fit one frame (see module docstring).
+
+    Args:
+        init: warm start (skips the initialisation and its orientation trial).
+        customize: optional callable(problem, stage) called on every stage's ``FitProblem``
+            before it is solved (add a cost or a constraint of your own: it is honoured by
+            every solver and kept through the stage's active-set rounds).
+    """
     config = config or FitConfig()
     t_start = time.perf_counter()
     kp = np.asarray(data.keypoints, float)
@@ -681,8 +307,12 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
     ctx: dict = {}
     if config.uses_scene and data.scene is not None:
         ctx.update(scene_context(model, config))
-    if config.uses_depth and data.depth_points_W is not None:
-        ctx.update(depth_context(model, config, data.depth_points_W))
+    budget = config.solver.frame_time_limit
+    deadline = None if budget is None else t_start + budget
+
+    def run(p, stage, d, **kw):
+        left = None if deadline is None else max(deadline - time.perf_counter(), 0.0)
+        return _run_stage(model, p, stage, d, config, ctx, customize=customize, time_left=left, **kw)
 
     if init is not None:
         starts = [("warm", init, None, True, data)]
@@ -699,149 +329,70 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
         reports = []
         p = params
         for stage in stages[:2] if len(starts) > 1 else []:
-            p, rep = _run_stage(model, p, stage, cand_data, config, ctx)
+            p, rep = run(p, stage, cand_data)
             reports.append((stage.name, rep))
         total = sum(sum(r.cost_terms.values()) for _, r in reports[-1:])
         if best is None or total < best[0]:
             best = (total, label, p, reports, depth, upright, cand_data)
     _, label, params, reports, depth, upright, data = best
     ctx["depth"], ctx["upright"] = depth, upright
-    trials = []
-    if config.limb_trial and init is None and len(reports) < len(stages):
-        # The arms' depth sides, chosen by the next stage's own cost (fit/limb_trial.py).
-        nxt = stages[len(reports)]
-        params, trials = limb_depth_trial(model, params, np.asarray(data.keypoints, float), data.camera,
-                                          lambda p: _stage_cost(model, p, nxt, data, config, ctx))
+    final = reports[-1][1] if reports else None  # the last stage's kept report
     for stage in stages[len(reports):]:
         if stage.scene and config.uses_scene and data.scene is not None and config.penetration != "off":
-            candidates = scene_depth_search(model, params, data, config, ctx, k=config.depth_candidates)
-            if len(candidates) > 1:
-                # Depth trial: a short solve of this stage from each candidate depth; the
-                # cheapest by Gauss-Newton's merit (cost + price of any remaining violation) goes on.
-                short = replace(stage, name=f"{stage.name} depth trial", gn_iterations=config.depth_trial_iterations,
-                                max_iterations=config.depth_trial_iterations)
-                tried = []
-                for i, cand in enumerate(candidates):
-                    p, rep = _run_stage(model, cand, short, data, config, ctx, max_rounds=1, exact_rounds=0)
-                    tried.append((sum(rep.cost_terms.values()) + MERIT_WEIGHT * rep.max_violation, i, p, rep))
-                _, i, params, rep = min(tried, key=lambda t: t[:2])
-                rep.status = f"{rep.status}; depth candidate {i + 1} of {len(candidates)} kept"
-                reports.append((short.name, rep))
-            else:
-                params = candidates[0]
-                if _max_penetration(model, params, data.scene.sdf, ctx["pen_candidates"]) > config.penetration_tolerance:
-                    restore = Stage("scene entry", free_body=False, free_shape=False, scene=True, pose_prior=0.0,
-                                    contact_weight=0.0, max_iterations=100, gn_iterations=30)
-                    params, rep = _run_stage(model, params, restore, data, config, ctx, exact_rounds=0)
-                    reports.append((restore.name, rep))
-        params, rep = _run_stage(model, params, stage, data, config, ctx)
-        reports.append((stage.name, rep))
-    solved = list(reports)
-    polish = POLISH_SOLVERS.get(config.solver.name)
-    if polish is not None:
-        # Gauss-Newton's answer handed to SNOPT / IPOPT for a short polish of the last stage's
-        # program (same terms, hard constraints); kept only when it ends feasible, every skin
-        # vertex included.
-        last = stages[-1]
-        pol = replace(last, name=f"{last.name} polish ({polish})", max_iterations=config.solver.polish_iterations)
-        # One round: the Gauss-Newton stage already found the active vertices.
-        pol_params, rep = _run_stage(model, params, pol, data, config.with_(solver=replace(config.solver, name=polish)),
-                                     ctx, max_rounds=1, exact_rounds=0)
-        reports.append((pol.name, rep))
-        feasible = rep.max_violation <= config.solver.feasibility * 10
-        if feasible and last.scene and config.uses_scene and data.scene is not None and config.penetration != "off":
-            # Its rows were the Gauss-Newton stage's active set: check every skin vertex.
-            feasible = (_max_penetration(model, pol_params, data.scene.sdf, model.surface_ids)
-                        <= config.penetration_tolerance + ACTIVE_SLACK)
-            if feasible and config.exact_check:  # and no deeper on the scan than Gauss-Newton's answer
-                before = getattr(solved[-1][1], "scan", None) or scan_check(model, params, data.scene, config)
-                rep.scan = scan_check(model, pol_params, data.scene, config, before.rounds)
-                feasible = rep.scan.depth <= max(before.depth, config.penetration_tolerance + ACTIVE_SLACK)
-        if feasible:
-            params = pol_params
-            solved = reports
-    fit = FrameFit(params=params, stages=reports, orientation=label, limb_trials=trials)
-    fit.time = time.perf_counter() - t_start
-    final = solved[-1][1]
+            params = scene_depth_search(model, params, data, config, ctx)[0]
+            if max_penetration(model, params, data.scene.sdf, ctx["pen_candidates"]) > config.penetration_tolerance:
+                restore = Stage("scene entry", free_body=False, free_shape=False, scene=True, pose_prior=0.0,
+                                contact_weight=0.0, max_iterations=100, gn_iterations=30)
+                params, rep = run(params, restore, data, exact_rounds=0)
+                reports.append((restore.name, rep))
+        params, rep = run(params, stage, data, polish=stage is stages[-1])
+        final = rep
+        polish = getattr(rep, "polish", None)
+        if polish is None:
+            reports.append((stage.name, rep))
+        else:  # Gauss-Newton's answer and the reference solver's, each reported (the kept one is ``rep``)
+            other = POLISH[config.solver.name]
+            reports += [(stage.name, polish["gn"]), (f"{stage.name} polish ({other})", polish[other])]
+    fit = FrameFit(params=params, stages=reports, orientation=label)
     # A polish that stopped at its iteration limit still leaves a feasible, improved point.
-    fit.success = (all(r.success for name, r in solved if "polish" not in name)
+    fit.success = (all(r.success for n, r in reports if "polish" not in n)
                    and final.max_violation <= config.solver.feasibility * 10)
     if config.uses_scene and data.scene is not None and config.exact_check:
         # The answer on the scan itself: never "success" deeper than exact_limit inside it.
-        fit.exact = getattr(final, "scan", None) or scan_check(model, params, data.scene, config)
+        fit.exact = final.scan if isinstance(final.scan, ScanCheck) else scan_check(model, params, data.scene, config)
         reason = fit.exact.infeasible(config)
         if reason is not None:
             fit.success = False
-            final.status = f"{final.status}; {reason}"
-        fit.time = time.perf_counter() - t_start
+            if reason not in final.status:
+                final.status = f"{final.status}; {reason}"
+    fit.time = time.perf_counter() - t_start
     return fit
 
 
-POLISH_SOLVERS = {"gn+snopt": "snopt", "gn+ipopt": "ipopt"}
-
-
-def _stage_cost(model, params, stage: Stage, data: FrameData, config: FitConfig, ctx: dict) -> float:
-    """The total cost of ``stage``'s terms at ``params`` (no solve; scene rows not needed)."""
-    layout = _stage_layout(model, stage)
-    state = FitState(model, layout, params)
-    costs, _, _ = _stage_terms(model, state, layout, replace(stage, scene=False), data, config, ctx)
-    return total_cost(frame_blocks(state, costs, [], [])[0], layout.pack(params))[0]
+def stage_problem(model: BodyModel, params: BodyParams, stage: Stage, data: FrameData, config: FitConfig,
+                  ctx: dict | None = None):
+    """The ``FitProblem`` of one stage of one frame from ``params`` (before its rows are placed:
+    ``core.solve_rounds`` places them)."""
+    if ctx is None:
+        ctx = scene_context(model, config) if config.uses_scene and data.scene is not None else {}
+    return build_problem(model, [data], [params], stage, config, ctx, name=stage.name)
 
 
 def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, ctx: dict, max_rounds: int = 5,
-               exact_rounds: int | None = None):
-    """Solve one stage with active-set rounds (``ActiveSet``): at most ``max_rounds`` solves
-    for rows found on the grid, plus ``exact_rounds`` (default ``EXACT_ROUNDS`` when
-    ``config.exact_check``) for rows the grid misjudged on the scan; vertices misjudged
-    already at the start have rows on the scan from the first solve.  The report carries the
-    last check on the scan as ``scan`` (None when not checked)."""
-    if exact_rounds is None:
-        exact_rounds = EXACT_ROUNDS if config.exact_check else 0
-    layout = _stage_layout(model, stage)
-    state = FitState(model, layout, params)
-    scene_on = config.uses_scene and stage.scene and data.scene is not None
-    active = ActiveSet()
-    if scene_on and config.penetration == "constraint" and exact_rounds > 0:
-        active.update_scan(model, params, data.scene, config)  # vertices the grid misjudges at the start
-    t_stage = time.perf_counter()
-    history: list = []  # every round's iterations, in order
-    grid_rounds = 0
-    for round_ in range(max_rounds + exact_rounds):  # add vertices found penetrating, re-solve
-        ctx["scan_points"] = None
-        if scene_on and config.penetration != "off":
-            ctx["pen_points"] = _screened_penetration_points(model, params, data.scene.sdf, ctx["pen_candidates"],
-                                                             config, active.grid, exclude=active.scan)
-            ctx["scan_points"] = active.scan_points(model)
-        costs, constraints, linear = _stage_terms(model, state, layout, stage, data, config, ctx)
-        ctx["scan_points"] = None
-        lb, ub = layout.bounds()
-        x0 = np.clip(layout.pack(params), lb, ub)
-        if config.solver.name == "lbfgs":
-            report = solve_lbfgs(state, costs, lb, ub, x0, max_iterations=stage.max_iterations)
-        elif config.solver.name == "gn" or config.solver.name in POLISH_SOLVERS:
-            report = solve_gauss_newton(state, costs, constraints, lb, ub, linear, x0,
-                                        max_iterations=stage.gn_iterations, feasibility=config.solver.feasibility)
-        else:
-            program = build_program(state, costs, constraints, lb, ub, linear)
-            options = dict(config.solver.options)
-            key = "Major iterations limit" if config.solver.name == "snopt" else "max_iter"
-            options.setdefault(key, stage.max_iterations)
-            report = solve(program, x0, config.solver.name, options, config.solver.feasibility)
-        params = layout.unpack(report.x, params)
-        history += report.history
-        state = FitState(model, layout, params)
-        if not scene_on or config.penetration != "constraint":
-            break
-        # Check every skin vertex, not just the rows we had: on the grid, then on the scan.
-        added = active.update(model, params, data.scene, config, rows=ctx["pen_points"].ids,
-                              grid_round=grid_rounds < max_rounds - 1, exact_rounds=exact_rounds)
-        if added is None:
-            break
-        grid_rounds += added == "grid"
-    report.time = time.perf_counter() - t_stage  # all rounds
-    report.rounds = round_ + 1
-    report.history = history
-    report.scan = active.check
-    if len(active.scan):  # rows on the scan (from the start's check or the exact rounds)
-        report.status = f"{report.status}; {active.exact_rounds} exact rounds ({len(active.scan)} rows on the scan)"
-    return params, report
+               exact_rounds: int | None = None, customize=None, time_left: float | None = None,
+               polish: bool = False):
+    """Solve one stage (``core.solve_rounds``): its solver is ``config.solver.name`` ("gn+snopt" /
+    "gn+ipopt": Gauss-Newton in every stage, the polish in the last, ``polish``), its time
+    budget the stage's and what is left of the frame's (``time_left``)."""
+    problem = stage_problem(model, params, stage, data, config, ctx)
+    if customize is not None:
+        customize(problem, stage)
+    name = config.solver.name
+    if name in POLISH and not polish:
+        name = "gn"
+    iterations = stage.gn_iterations if name == "gn" or name in POLISH else stage.max_iterations
+    limits = [v for v in (config.solver.stage_time_limit, time_left) if v is not None]
+    out, report = solve_rounds(problem, name, iterations, max_rounds, exact_rounds,
+                               time_limit=min(limits) if limits else None, feasibility=config.solver.feasibility,
+                               options=dict(config.solver.options), polish_iterations=config.solver.polish_iterations)
+    return out[0], report

@@ -1,147 +1,367 @@
-"""Gauss-Newton SQP: Levenberg-Marquardt steps whose subproblems are Drake QPs (imports pydrake).
+"""Gauss-Newton SQP over a ``FitProblem``: Levenberg-Marquardt steps whose subproblems are QPs (imports pydrake).
 
 The fit's costs are sums of squares (``losses.py``), so the Gauss-Newton model
 ``f(x + dx) ~ sum_b |r_b + J_b dx_b|^2`` is a far better Hessian than SNOPT's or IPOPT's
-quasi-Newton one (measured: SNOPT hits its major-iteration limit on keypoint fits that
-Gauss-Newton solves in tens of evaluations).  Each iteration solves the convex QP
+quasi-Newton one.  Each iteration solves the convex QP
 
     min_dx  sum_b |r_b + J_b dx_b|^2 + lambda sum_g |D_g dx_g|^2
-    s.t.    lb - x <= dx <= ub - x                      (joint limits, shape bounds)
-            lo - g_c(x) <= G_c(x) dx_c <= hi - g_c(x)    (linearised constraint rows, hard)
+    s.t.    lb - x <= dx <= ub - x                      (variable bounds)
+            lo - g_c(x) <= G_c(x) dx_c <= hi - g_c(x)    (linearised constraint rows, elastic)
 
-as a ``MathematicalProgram`` solved by Clarabel: one quadratic cost per term block over that
-block's variables and one linear constraint per constraint block, so a whole sequence keeps
-its block sparsity.  ``D_g`` is Marquardt's scaling (``sqrt(diag(J^T J))`` within each damping
-group, e.g. one group per frame).  Constraint rows are elastic (a slack at an l1 price, as
-SNOPT's elastic mode), so the QP stays feasible from a body started inside furniture.  A step
-is accepted when the l1 merit ``f + mu * violation`` decreases; lambda then shrinks, otherwise
-it grows and the QP is re-solved.  Convergence ("converged"): after an accepted step, the worst
-constraint violation is at most ``feasibility`` (1e-4) and either the cost decrease is at most
-``ftol`` (1e-4) times the cost or the step is at most ``xtol`` (1e-6) times ``1 + |x|``.  Other
-ends: "no descent" (eight damping increases found no merit decrease), "stalled" (steps are
-accepted but the merit fell by less than 0.1 % over the last five) and "max iterations"
-(``max_iterations``, per stage ``Stage.gn_iterations``); the report carries the status, the
-iteration count, the time, the cost per term, the violated bindings and the history (cost,
-cost per term and largest violation at the start and after every accepted step).
+What the solver reads from the program (``solve_problem``): residuals and analytic Jacobians
+of our least-squares bindings from the problem's registry; every other binding through the
+binding itself (``problem.eval_with_gradient``): a user's quadratic or linear cost exactly,
+any other cost by its gradient and a finite-difference Hessian of that gradient (projected to
+PSD; written as a residual triple so the QP code sees one form), a user's linear constraint
+exactly, any other constraint linearised by its AutoDiff Jacobian, a user's bounding box
+intersected with the bounds.  So a binding a user adds is honoured.
 
-Clarabel over OSQP: on a body started inside furniture OSQP hit its iteration limit on a third
-of the step QPs, Clarabel on none (~30 ms per QP with ~700 rows).
-A single frame's step QP is first handed to a small dense active-set solver
-(``dense_qp.py``: the exact minimiser in one to a few KKT solves, well under a millisecond);
-Clarabel solves it when that solver declines (see ``_qp_step``).
+``D_g`` is Marquardt's scaling (``sqrt(diag(J^T J))`` within each damping group, one group per
+frame).  Constraint rows are elastic (an l1 price ``elastic_weight`` on their violation, as
+SNOPT's elastic mode), so the QP is always feasible.  When a step leaves its linearised rows
+unmet while the iterate is infeasible, the price (and the merit's weight ``mu`` with it) is
+raised tenfold, up to ``max_price``: an l1 merit is exact only with a price above the rows'
+multipliers, which a user's constraint in other units can need.
+
+Globalisation.  A step is accepted when the l1 merit ``f + mu * violation`` decreases and, from
+an infeasible iterate, the violation does not grow (the cost cannot buy violation back); a
+rejected full step is first backtracked along the same direction (``backtracks``: value-only
+evaluations, no QP), and only when that fails is lambda raised and the QP re-solved.  lambda
+follows Nielsen's gain-ratio rule on full steps (``rho`` = actual / predicted merit decrease:
+``lambda *= max(1/3, 1 - (2 rho - 1)^3)``), doubling its growth factor on each rejection.
+
+Feasibility phase.  When the iterate violates a row by more than ``feasibility`` and the step
+QP's answer leaves its linearised rows unmet at the highest price, the solver minimises
+violation first, as SNOPT's elastic
+mode and IPOPT's restoration phase do: the QP's cost model is scaled by ``restore_scale``
+(1e-3) and a step is accepted when the violation (sum over rows) decreases.  It returns to the
+normal phase once the iterate is feasible or violation stops decreasing.
+
+Ends: "converged" (after an accepted step the worst violation is at most ``feasibility`` and
+either the cost decrease is at most ``ftol`` times the cost or the step at most ``xtol`` times
+``1 + |x|``), "converged (no further descent)" (feasible, no acceptable step, and the least
+damped step's model promised at most ``descent_tol`` (1 %) of the cost: the piecewise terms --
+depth correspondences, GMoF and contact masks -- decide there), "no descent" (no acceptable
+step after ``retries`` damping increases otherwise),
+"converged (merit stalled)" (feasible, and the merit fell by less than 0.1 % over the last
+five accepted steps), "stalled" (infeasible, and the violation fell by less than 1 % over the
+last five), "max iterations", "time limit" (``time_limit`` seconds).  A solve that ends infeasible returns the
+best feasible iterate it met, if any (status noted).
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg as sla
 import scipy.sparse as sp
-from pydrake.solvers import ClarabelSolver, MathematicalProgram
+from pydrake.solvers import BoundingBoxConstraint, ClarabelSolver, LinearConstraint, LinearCost, MathematicalProgram, \
+    QuadraticCost
 
-from prox_drake.fit.blocks import frame_blocks
 from prox_drake.fit.dense_qp import solve_dense_qp
 from prox_drake.fit.hessian import row_blocks
-from prox_drake.fit.program import SolveReport
+from prox_drake.fit.problem import eval_with_gradient
+from prox_drake.fit.report import SolveReport
 
 STALL_WINDOW, STALL_TOLERANCE = 5, 1e-3  # "stalled": the merit fell < 0.1 % over 5 accepted steps
 DENSE_LIMIT = 400  # up to this many variables the step QP gets one dense Hessian
 MERIT_WEIGHT = 1e5  # price of constraint violation in the merit function (cost + weight * violation)
+FD_HESSIAN_LIMIT = 60  # a user's generic cost over more variables gets no Hessian (gradient + damping)
 
 
-def _eval_costs(blocks, x, with_jacobian=True):
-    out, f, per_term = [], 0.0, {}
-    for b in blocks:
-        r, J = b.residuals(x, with_jacobian)
-        out.append((b, r, J))
-        c = float(r @ r)
-        f += c
-        per_term[b.name] = per_term.get(b.name, 0.0) + c
-    return out, f, per_term
+@dataclass(frozen=True)
+class GNOptions:
+    """Settings of one Gauss-Newton solve (see the module docstring)."""
+
+    max_iterations: int = 30
+    ftol: float = 1e-4
+    xtol: float = 1e-6
+    feasibility: float = 1e-4
+    merit_weight: float = MERIT_WEIGHT
+    elastic_weight: float = 1e5
+    time_limit: float | None = None
+    restore_scale: float = 1e-3
+    backtracks: tuple = (0.5, 0.25)
+    retries: int = 6
+    descent_tol: float = 1e-2
+    max_price: float = 1e9
 
 
-def _eval_constraints(blocks, x, with_jacobian=True):
-    out, viol, worst, names = [], 0.0, 0.0, {}
-    for b in blocks:
-        g, G = b.values(x, with_jacobian)
-        lo, hi = b.bounds()
-        v = np.maximum(lo - g, 0.0) + np.maximum(g - hi, 0.0)
-        out.append((b, g, G, lo, hi))
-        viol += float(v.sum())
-        vmax = float(v.max(initial=0.0))
-        worst = max(worst, vmax)
-        names[b.name] = max(names.get(b.name, 0.0), vmax)
-    return out, viol, worst, names
+class _Piece:
+    """What the QP code needs of a block: its variables and name."""
+
+    __slots__ = ("vars", "name")
+
+    def __init__(self, vars_, name):
+        self.vars, self.name = np.asarray(vars_, int), name
 
 
-def solve_blocks(cost_blocks, con_blocks, lb, ub, x0, damping_groups=None, max_iterations: int = 30,
-                 ftol: float = 1e-4, xtol: float = 1e-6, feasibility: float = 1e-4,
-                 merit_weight: float = MERIT_WEIGHT, elastic_weight: float = 1e5, callback=None) -> SolveReport:
-    """Gauss-Newton SQP over blocks (see module docstring).
+def _psd_residual(g: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(r, J) with ``|r + J d|^2 - |r|^2 = g.d + 0.5 d.H+ d`` (H+: H projected to PSD, plus a
+    1e-9 ridge so it factors): a general cost's quadratic model in the residual form."""
+    w, V = np.linalg.eigh(0.5 * (H + H.T))
+    M = (V * np.maximum(w, 0.0)) @ V.T * 0.5
+    M += (1e-9 * (1.0 + np.abs(np.diag(M)).max(initial=0.0))) * np.eye(len(g))
+    L = np.linalg.cholesky(M)
+    return sla.solve_triangular(L, 0.5 * g, lower=True), L.T
+
+
+class _UserCost:
+    """A cost binding that is not ours: value, and a quadratic model through the binding."""
+
+    def __init__(self, problem, binding):
+        self.binding, self.prog = binding, problem.prog
+        self.vars = problem.binding_indices(binding)
+        self.name = binding.evaluator().get_description() or "user cost"
+        self.piece = _Piece(self.vars, self.name)
+        ev = binding.evaluator()
+        if isinstance(ev, QuadraticCost):
+            self.kind, self.H = "quadratic", np.asarray(ev.Q(), float)
+        elif isinstance(ev, LinearCost):
+            self.kind, self.H = "linear", np.zeros((len(self.vars), len(self.vars)))
+        else:
+            self.kind, self.H = "generic", None
+
+    def value(self, x: np.ndarray) -> float:
+        return float(np.sum(self.prog.EvalBinding(self.binding, x)))
+
+    def model(self, x: np.ndarray):
+        z = x[self.vars]
+        f, J = eval_with_gradient(self.binding, z)
+        g = J.reshape(-1)
+        H = self.H
+        if H is None:  # a finite-difference Hessian of the exact gradient
+            H = np.zeros((len(z), len(z)))
+            if len(z) <= FD_HESSIAN_LIMIT:
+                for j in range(len(z)):
+                    h = 1e-6 * (1.0 + abs(z[j]))
+                    zj = z.copy()
+                    zj[j] += h
+                    H[:, j] = (eval_with_gradient(self.binding, zj)[1].reshape(-1) - g) / h
+        r, Jm = _psd_residual(g, H)
+        return r, Jm
+
+
+class _UserRows:
+    """A constraint binding that is not ours: values and Jacobian through the binding."""
+
+    def __init__(self, problem, binding):
+        self.binding, self.prog = binding, problem.prog
+        self.vars = problem.binding_indices(binding)
+        ev = binding.evaluator()
+        self.name = ev.get_description() or "user constraint"
+        self.lo, self.hi = np.asarray(ev.lower_bound(), float), np.asarray(ev.upper_bound(), float)
+        self.A = np.asarray(ev.GetDenseA(), float) if isinstance(ev, LinearConstraint) else None
+
+    def values(self, x, with_jacobian=True):
+        z = x[self.vars]
+        if self.A is not None:
+            return self.A @ z, self.A
+        if not with_jacobian:
+            return np.asarray(self.prog.EvalBinding(self.binding, x), float).reshape(-1), None
+        return eval_with_gradient(self.binding, z)
+
+    def bounds(self):
+        return self.lo, self.hi
+
+
+class GNView:
+    """Everything the SQP sees of a problem: least-squares blocks, other costs, rows, bounds.
 
     Args:
-        cost_blocks: objects with ``residuals(x, with_jacobian) -> (r, J)``, ``vars``, ``name``.
-        con_blocks: objects with ``values(x, with_jacobian) -> (g, G)``, ``bounds()``, ``vars``.
-        lb, ub: bounds on x.  x0: start.
-        damping_groups: list of index arrays sharing one Marquardt scaling (default: all of x).
-        callback: called with (iteration, x, f, violation) after each accepted step.
+        cost_blocks: blocks with ``residuals(x, with_jacobian) -> (r, J)``, ``vars``, ``name``.
+        con_blocks: blocks with ``values(x, with_jacobian) -> (g, G)``, ``bounds()``, ``vars``.
+        lb, ub: (n,) bounds; user_costs: ``_UserCost``s.
     """
+
+    def __init__(self, cost_blocks, con_blocks, lb, ub, user_costs=()):
+        self.cost_blocks, self.con_blocks = list(cost_blocks), list(con_blocks)
+        self.lb, self.ub = np.asarray(lb, float).copy(), np.asarray(ub, float).copy()
+        self.user_costs = list(user_costs)
+
+    @classmethod
+    def of(cls, problem) -> "GNView":
+        lb, ub = problem.lb.copy(), problem.ub.copy()
+        rows = [e.block for e in problem.constraints]
+        for b in problem.user_constraints():
+            if isinstance(b.evaluator(), BoundingBoxConstraint):
+                idx = problem.binding_indices(b)
+                lb[idx] = np.maximum(lb[idx], b.evaluator().lower_bound())
+                ub[idx] = np.minimum(ub[idx], b.evaluator().upper_bound())
+            else:
+                rows.append(_UserRows(problem, b))
+        users = [_UserCost(problem, b) for b in problem.user_costs()]
+        return cls([e.block for e in problem.costs], rows, lb, ub, users)
+
+    def evaluate(self, x, with_jacobian=True):
+        """(models, f, per_term): models are (piece, r, J) triples of the step's quadratic model."""
+        out, f, per_term = [], 0.0, {}
+        for b in self.cost_blocks:
+            r, J = b.residuals(x, with_jacobian)
+            c = float(r @ r)
+            f += c
+            per_term[b.name] = per_term.get(b.name, 0.0) + c
+            if with_jacobian:
+                out.append((b, r, J))
+        for u in self.user_costs:
+            c = u.value(x)
+            f += c
+            per_term[u.name] = per_term.get(u.name, 0.0) + c
+            if with_jacobian:
+                out.append((u.piece, *u.model(x)))
+        return out, f, per_term
+
+    def linearise(self, x, with_jacobian=True):
+        """(rows, violation sum, worst): rows are (block, g, G, lo, hi)."""
+        out, viol, worst = [], 0.0, 0.0
+        for b in self.con_blocks:
+            g, G = b.values(x, with_jacobian)
+            lo, hi = b.bounds()
+            v = np.maximum(lo - g, 0.0) + np.maximum(g - hi, 0.0)
+            out.append((b, g, G, lo, hi))
+            viol += float(v.sum())
+            worst = max(worst, float(v.max(initial=0.0)))
+        return out, viol, worst
+
+
+def _model_value(models, dx) -> float:
+    return sum(float(np.sum((r + J @ dx[b.vars]) ** 2)) for b, r, J in models if len(r))
+
+
+def _linear_violation(rows, dx) -> float:
+    total = 0.0
+    for b, g, G, lo, hi in rows:
+        if len(g):
+            v = g + G @ dx[b.vars]
+            total += float(np.sum(np.maximum(lo - v, 0.0) + np.maximum(v - hi, 0.0)))
+    return total
+
+
+def solve_view(view: GNView, x0, options: GNOptions = GNOptions(), damping_groups=None, callback=None) -> SolveReport:
+    """Gauss-Newton SQP (module docstring) from ``x0``.  The report's ``cost_terms`` and
+    ``violated`` are the view's (``solve.solve`` replaces them by the program's tally)."""
+    o = options
     t0 = time.perf_counter()
     n = len(x0)
+    lb, ub = view.lb, view.ub
     groups = damping_groups or [np.arange(n)]
+    mu, feas = o.merit_weight, o.feasibility
     x = np.clip(np.asarray(x0, float), lb, ub)
-    costs, f, per_term = _eval_costs(cost_blocks, x)
-    cons, viol, worst, _ = _eval_constraints(con_blocks, x)
-    lam = 1e-3
+    models, f, per_term = view.evaluate(x)
+    rows, viol, worst = view.linearise(x)
+    lam, nu = 1e-3, 2.0
     solver = ClarabelSolver()
-    warm: dict = {}  # the dense QP's working set, carried from step to step (same rows)
-    status, iterations, x_new = "max iterations", 0, x
-    merits = [f + merit_weight * viol]
-    history = [{"cost": f, "violation": worst, "terms": per_term}]  # the report's per-iteration record
-    for iterations in range(1, max_iterations + 1):
-        diag = np.zeros(n)
-        for b, r, J in costs:
-            np.add.at(diag, b.vars, np.sum(J * J, axis=0))
-        accepted = False
-        for _ in range(8):  # damping retries
-            dx = _qp_step(solver, costs, cons, diag, groups, lam, lb - x, ub - x, n, elastic_weight, warm)
-            if dx is None:
-                lam *= 10.0
-                continue
-            x_new = np.clip(x + dx, lb, ub)
-            _, f_new, _ = _eval_costs(cost_blocks, x_new, with_jacobian=False)
-            _, viol_new, _, _ = _eval_constraints(con_blocks, x_new, with_jacobian=False)
-            if f_new + merit_weight * viol_new < f + merit_weight * viol:
-                accepted = True
-                break
-            lam *= 10.0
-        if not accepted:
-            status = "no descent"
+    warm: dict = {}
+    status, iterations = "max iterations", 0
+    trail = [(f, viol)]  # cost and violation after each accepted step (the stall test)
+    history = [{"cost": f, "violation": worst, "terms": per_term}]
+    best = (x.copy(), f, per_term) if worst <= feas else None
+    restoring, restorations, qp_solves = False, 0, 0
+    elastic = o.elastic_weight
+    for iterations in range(1, o.max_iterations + 1):
+        if o.time_limit is not None and time.perf_counter() - t0 > o.time_limit:
+            status, iterations = "time limit", iterations - 1
             break
-        step = np.linalg.norm(x_new - x)
-        df = f - f_new
-        x = x_new
-        lam = max(lam * 0.3, 1e-7)
-        costs, f, per_term = _eval_costs(cost_blocks, x)
-        cons, viol, worst, _ = _eval_constraints(con_blocks, x)
+        accepted, alpha, retries, first_pred = False, 1.0, 0, None
+        while retries < o.retries:
+            scale = o.restore_scale if restoring else 1.0
+            step_models = models if scale == 1.0 else [(b, np.sqrt(scale) * r, np.sqrt(scale) * J)
+                                                       for b, r, J in models]
+            diag = np.zeros(n)
+            for b, r, J in step_models:
+                np.add.at(diag, b.vars, np.sum(J * J, axis=0))
+            dx = _qp_step(solver, step_models, rows, diag, groups, lam, lb - x, ub - x, n, elastic, warm)
+            qp_solves += 1
+            if dx is None:
+                lam, nu, retries = lam * nu, nu * 2.0, retries + 1
+                continue
+            if not restoring and worst > feas and _linear_violation(rows, dx) > max(feas, 0.5 * viol):
+                # The step leaves its linearised rows unmet: the cost outbids the rows' price.
+                # Raise the price (and the merit's with it: an exact penalty needs a price
+                # above the rows' multipliers), up to max_price; beyond, minimise violation first.
+                if elastic < o.max_price:
+                    elastic *= 10.0
+                    mu = max(mu, elastic)
+                    continue
+                if restorations < 3:
+                    restoring, restorations = True, restorations + 1
+                    continue
+            if first_pred is None and not restoring:
+                first_pred = (f - _model_value(models, dx)) + mu * (viol - _linear_violation(rows, dx))
+            for alpha in (1.0, *o.backtracks):
+                x_try = np.clip(x + alpha * dx, lb, ub)
+                _, f_try, _ = view.evaluate(x_try, with_jacobian=False)
+                _, v_try, _ = view.linearise(x_try, with_jacobian=False)
+                if restoring:
+                    ok = v_try < viol * (1.0 - 1e-6)
+                else:  # merit decrease; from an infeasible iterate, never more violation
+                    ok = f_try + mu * v_try < f + mu * viol and (worst <= feas or v_try <= viol)
+                if ok:
+                    accepted = True
+                    break
+            if accepted:
+                break
+            lam, nu, retries = lam * nu, nu * 2.0, retries + 1
+        if not accepted:
+            if restoring:  # violation no longer falls: back to the normal phase
+                restoring = False
+                continue
+            # No acceptable step: converged when the point is feasible and the least damped model
+            # promised at most descent_tol of the cost (the terms that are piecewise -- depth
+            # correspondences, GMoF and contact masks -- then decide, not a descent direction).
+            near = worst <= feas and first_pred is not None and first_pred <= o.descent_tol * max(f, 1e-12)
+            status = "converged (no further descent)" if near else "no descent"
+            break
+        if alpha == 1.0:
+            lam, nu = max(lam * 0.3, 1e-7), 2.0
+        lam = float(min(lam, 1e9))
+        step = np.linalg.norm(x_try - x)
+        df = f - f_try
+        x = x_try
+        models, f, per_term = view.evaluate(x)
+        rows, viol, worst = view.linearise(x)
         history.append({"cost": f, "violation": worst, "terms": per_term})
+        if worst <= feas and (best is None or f < best[1]):
+            best = (x.copy(), f, per_term)
         if callback is not None:
             callback(iterations, x, f, viol)
-        # A restoration step may raise f (the merit fell through the violation): not converged.
-        if worst <= feasibility and (0.0 <= df <= ftol * max(f, 1e-12) or step <= xtol * (1.0 + np.linalg.norm(x))):
+        if restoring:
+            if worst <= feas:
+                restoring = False
+            continue
+        if worst <= feas and (0.0 <= df <= o.ftol * max(f, 1e-12) or step <= o.xtol * (1.0 + np.linalg.norm(x))):
             status = "converged"
             break
-        merits.append(f + merit_weight * viol)
-        if len(merits) > STALL_WINDOW and merits[-STALL_WINDOW - 1] - merits[-1] <= STALL_TOLERANCE * merits[-1]:
-            # Steps still accepted but the merit no longer moves (typically rows the
-            # linearisation cannot satisfy together): more iterations only cost time.
-            status = "stalled"
-            break
-    _, _, worst, names = _eval_constraints(con_blocks, x, with_jacobian=False)
-    violated = sorted(name for name, v in names.items() if v > feasibility)
-    return SolveReport(x=x, success=status == "converged" and worst <= feasibility, status=status, solver="gn",
-                       iterations=iterations, time=time.perf_counter() - t0, cost_terms=per_term,
-                       max_violation=worst, violated=violated, history=history)
+        trail.append((f, viol))
+        if len(trail) > STALL_WINDOW:
+            (f_then, v_then), (f_now, v_now) = trail[-STALL_WINDOW - 1], trail[-1]
+            # Steps still accepted but no progress: feasible, the merit (at today's price) fell
+            # by under 0.1 % -- convergence to that tolerance; infeasible, the violation fell by
+            # under 1 % -- the linearised rows cannot be met together.
+            if worst <= feas and (f_then + mu * v_then) - (f_now + mu * v_now) <= STALL_TOLERANCE * (f_now + mu * v_now):
+                status = "converged (merit stalled)"
+                break
+            if worst > feas and v_then - v_now <= 10 * STALL_TOLERANCE * v_then:
+                status = "stalled"
+                break
+    if worst > feas and best is not None:
+        x, f, per_term = best
+        _, _, worst = view.linearise(x, with_jacobian=False)
+        status = f"{status} (best feasible iterate)"
+    if restorations:
+        status = f"{status}; {restorations} feasibility phases"
+    rep = SolveReport(x=x, success=status.startswith("converged") and worst <= feas, status=status, solver="gn",
+                      iterations=iterations, time=time.perf_counter() - t0, cost_terms=per_term,
+                      max_violation=worst, violated=[], history=history)
+    rep.qp_solves = qp_solves
+    return rep
+
+
+def solve_blocks(cost_blocks, con_blocks, lb, ub, x0, damping_groups=None, callback=None, **options) -> SolveReport:
+    """Gauss-Newton SQP over bare blocks (no program: tests and small problems)."""
+    return solve_view(GNView(cost_blocks, con_blocks, lb, ub), x0, GNOptions(**options), damping_groups, callback)
 
 
 def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight, warm=None):
@@ -223,10 +443,3 @@ def _dense_step(H, q, cons, dlo, dhi, n, elastic_weight, warm=None):
     return solve_dense_qp(H, q, A, clo, chi, dlo, dhi, elastic_price=elastic_weight, warm=warm)
 
 
-def solve_gauss_newton(state, costs, constraints, lb, ub, linear, x0, max_iterations: int = 30,
-                       ftol: float = 1e-4, xtol: float = 1e-6, feasibility: float = 1e-4,
-                       merit_weight: float = MERIT_WEIGHT) -> SolveReport:
-    """One frame: its terms as blocks over the frame's own layout vector."""
-    cost_blocks, con_blocks = frame_blocks(state, costs, constraints, linear)
-    return solve_blocks(cost_blocks, con_blocks, lb, ub, x0, max_iterations=max_iterations, ftol=ftol, xtol=xtol,
-                        feasibility=feasibility, merit_weight=merit_weight)

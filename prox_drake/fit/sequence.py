@@ -27,10 +27,10 @@ per-frame ones mapped at 30 fps (``w * (1/30)^4`` for accelerations, ``w * (1/30
 velocity), so a 30 fps fit is unchanged.  Window length and overlap stay in frames (they are
 memory and compute units).
 
-The window is solved by the Gauss-Newton SQP of ``gn.py`` (one QP cost binding per frame row
-of the banded Hessian, non-penetration rows hard and elastic), with active-set rounds over
-the whole window as the per-frame fit does; ``sequence_program.py`` builds the same window as
-one Drake program with per-frame bindings for SNOPT/IPOPT.
+A window is one ``FitProblem`` built by the same code as a frame's stage (``core.build_problem``:
+a frame is a window of one frame) and solved by the same active-set loop
+(``core.solve_rounds``) with any solver (``cfg.frame.solver.name``: the Gauss-Newton SQP by
+default, SNOPT or IPOPT on the same program).
 
 Long sequences run in overlapping windows (``window_plan``; default 30 frames, 10
 overlapping: measured better than LEMO's 100/30 here, see ``SequenceConfig``).  Each window
@@ -44,17 +44,14 @@ the middle of the overlap with the previous window to the middle of the next ove
 Windows are independent programs, so their memory is bounded by one window (the body
 model's PointSet cache is bounded too: ``body.model.POINT_SET_CACHE``).
 
-Within a window, each active-set round rebuilds the terms from the previous round's
-solution, so every frame's L2 pose prior is centred on the mode nearest its current pose
-(``frame.nearest_pose_mode``).
+Between active-set rounds every frame's L2 pose prior is re-centred on the mode nearest its
+current pose (``core.recentre_pose_priors``).
 
 Seeds are candidates (``fit_window_candidates``): a window started from per-frame
 fits is also seeded by tracking (``SequenceConfig.track_candidates``: forward from its last
-pinned frame, backward from the end of the recording, ``tracked_seeds``) and/or by a start
-pose (``SequenceConfig.mode_candidates``, ``mode_seed``); each seed is solved (optionally
-screened by a short solve first) and the solution of lowest ``window_cost`` (pose priors at
-each frame's nearest mode) is kept.  Tracked seeds are on by default, mode seeds off (both
-measured, see ``SequenceConfig``).  The window program's E_C uses a narrower band than the
+pinned frame, backward from the end of the recording, ``tracked_seeds``); each seed is solved
+(optionally screened by a short solve first) and the solution of lowest ``window_cost`` (pose
+priors at each frame's nearest mode) is kept (measured, see ``SequenceConfig``).  The window program's E_C uses a narrower band than the
 per-frame fit (``SequenceConfig.contact_max_distance``): in motion, a body approaching a
 surface should not be charged for it.
 
@@ -70,26 +67,21 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from prox_drake.body import BodyModel, BodyParams, FitLayout, LayoutSpec
+from prox_drake.body import BodyModel, BodyParams
 from prox_drake.body.contact import contact_union
-from prox_drake.body.start_poses import start_pose
-from prox_drake.fit import terms as T
-from prox_drake.fit.blocks import FrameBlock, LinearBlock
 from prox_drake.fit.config import FitConfig, Stage
-from prox_drake.fit.frame import (
-    EXACT_ROUNDS,
-    ActiveSet,
-    FrameData,
-    _screened_penetration_points,
-    _stage_terms,
-    body_samples,
-    depth_context,
-    fit_frame,
-    scene_context,
-    scene_depth_search,
+from prox_drake.fit.context import FrameData, body_samples
+from prox_drake.fit.core import build_problem, placeholder, solve_rounds
+from prox_drake.fit.frame import fit_frame
+from prox_drake.fit.problem import FitProblem
+from prox_drake.fit.solve import POLISH
+from prox_drake.fit.temporal import (  # noqa: F401  (re-exported: the window's temporal terms)
+    ContactStatic,
+    KeypointAcceleration,
+    PoseAcceleration,
+    acceleration_coefficients,
 )
-from prox_drake.fit.gn import solve_blocks
-from prox_drake.fit.state import FitState
+from prox_drake.fit.temporal import frame_times_or_uniform as _times
 
 
 @dataclass(frozen=True)
@@ -129,14 +121,6 @@ class SequenceConfig:
             former 2 frames at 30 fps; 0: off).
         contact_parts: parts for the contact-static term (LEMO: feet and gluteus);
             contact_vertices: their farthest-point sample size.
-        mode_candidates: start poses (``body.start_poses``, e.g. ``("sit",)``) each window is
-            also solved from (``mode_seed``: every free frame in that pose, slid along its
-            camera ray to the depth the scene supports); the window keeps the feasible
-            solution of lowest ``window_cost``.  Off by default: measured on the synthetic
-            sit-down (benchmarks/RESULTS.md), a standalone window started from the ground
-            truth ends at a lower cost than from the per-frame fits (a local minimum, not the
-            cost), and one started seated reached PJE 51 vs 73 mm on frames 0-29 -- but at a
-            higher window cost, so the comparison keeps the per-frame seed; twice the time.
         track_candidates: tracked seeds each window is also solved from, when it starts from
             per-frame fits: "forward" (each frame warm-started from the previous one, from the
             window's last pinned frame or its first per-frame fit) and "backward" (one pass
@@ -166,6 +150,8 @@ class SequenceConfig:
             in contact still count (window 20:50 of the synthetic sit-down: the truth-like
             solution's cost lead over the standing one grows from 4.4k to 7.0k).
             Tracking keeps the frame's band (it is per-frame fitting).
+        time_limit: seconds one window's solve may take (all its active-set rounds; None: no
+            limit); the solver then returns its best feasible point with the status "time limit".
     """
 
     frame: FitConfig = field(default_factory=FitConfig)
@@ -186,11 +172,11 @@ class SequenceConfig:
     init_sigma: float = 2.0 / 30.0
     contact_parts: tuple[str, ...] = ("L_Leg", "R_Leg", "gluteus")
     contact_vertices: int = 200
-    mode_candidates: tuple[str, ...] = ()
     track_candidates: tuple[str, ...] = ("forward", "backward")
     candidate_gap: float = 0.03
     candidate_iterations: int = 0
     contact_max_distance: float | None = 0.03
+    time_limit: float | None = 120.0
 
     def __post_init__(self):
         unknown = set(self.track_candidates) - {"forward", "backward"}
@@ -245,176 +231,6 @@ def window_plan(n: int, window: int, overlap: int) -> list[tuple[int, int, int, 
     # At least one frame of the overlap is kept by the earlier window (the later one pins it).
     bounds = [0] + [max((starts[k] + ends[k - 1]) // 2, starts[k] + 1) for k in range(1, len(starts))] + [n]
     return [(s, e, bounds[k], bounds[k + 1]) for k, (s, e) in enumerate(zip(starts, ends))]
-
-
-class _Window:
-    """Index bookkeeping of one window's global vector (see the module docstring).
-
-    Attributes:
-        layout: the frame layout (translation, rotations, free shape) each frame's terms see.
-        frame_size: frame variables per frame (layout size without shape).
-        index: per frame, (layout.size,) global index of every local layout variable.
-        frame_vars: per frame, (frame_size,) global indices of its own variables.
-    """
-
-    def __init__(self, model: BodyModel, T_: int, n_shape: int):
-        joints = tuple((n, "xyz") for n in model.body_joints)
-        self.layout = FitLayout(model, LayoutSpec(joints=joints, free_shape=tuple(range(n_shape))))
-        self.frame_size = self.layout.size - n_shape  # translation + rotations
-        self.n_shape = n_shape
-        self.T = T_
-        self.size = n_shape + T_ * self.frame_size
-        self.shape_idx = np.arange(n_shape)
-        self.frame_vars = [n_shape + t * self.frame_size + np.arange(self.frame_size) for t in range(T_)]
-        self.index = [np.concatenate([fv, self.shape_idx]) for fv in self.frame_vars]
-
-    def pack(self, params: list[BodyParams]) -> np.ndarray:
-        x = np.zeros(self.size)
-        for t, p in enumerate(params):
-            x[self.index[t]] = self.layout.pack(p)
-        x[: self.n_shape] = params[0].shape  # one shape: the first frame's
-        return x
-
-    def unpack(self, x: np.ndarray, bases: list[BodyParams]) -> list[BodyParams]:
-        return [self.layout.unpack(x[self.index[t]], bases[t]) for t in range(self.T)]
-
-
-class _Merged:
-    """Column bookkeeping of a temporal term over several frames' index arrays (the shared
-    shape appears in every frame: its columns are summed)."""
-
-    def __init__(self, index: list[np.ndarray]):
-        allv = np.concatenate(index)
-        self.vars, self._inv = np.unique(allv, return_inverse=True)
-
-    def merge(self, J_list: list[np.ndarray]) -> np.ndarray:
-        J = np.zeros((J_list[0].shape[0], len(self.vars)))
-        np.add.at(J.T, self._inv, np.concatenate(J_list, axis=1).T)
-        return J
-
-
-def _times(n: int, fps: float = 30.0, times=None) -> np.ndarray:
-    """(n,) frame times in seconds: ``times`` checked (strictly increasing), else uniform at ``fps``."""
-    if times is None:
-        return np.arange(n) / float(fps)
-    t = np.asarray(times, float)
-    if t.shape != (n,):
-        raise ValueError(f"times must have one entry per frame ({n}), got shape {t.shape}")
-    if n > 1 and not np.all(np.diff(t) > 0):
-        raise ValueError("frame times must be strictly increasing")
-    return t
-
-
-def acceleration_coefficients(h1: float, h2: float) -> np.ndarray:
-    """(3,) coefficients (1/s^2) of the non-uniform second difference: the acceleration at the
-    middle of three samples ``h1`` then ``h2`` seconds apart is ``c @ (x_{t-1}, x_t, x_{t+1})``,
-    ``2 / (h1 + h2) ((x_{t+1} - x_t) / h2 - (x_t - x_{t-1}) / h1)`` (exact for constant
-    acceleration; ``(1, -2, 1) / h^2`` for equal steps)."""
-    h1, h2 = float(h1), float(h2)
-    if not (h1 > 0 and h2 > 0):
-        raise ValueError(f"time steps must be positive, got {h1}, {h2}")
-    return np.array([2.0 / (h1 * (h1 + h2)), -2.0 / (h1 * h2), 2.0 / (h2 * (h1 + h2))])
-
-
-class KeypointAcceleration:
-    """``smooth keypoints``: ``sqrt(w) a_t`` of the keypoints over three frames.
-
-    Residuals (75,): the BODY_25 keypoints' acceleration (m/s^2, world frame;
-    ``acceleration_coefficients`` of the two time steps ``steps`` (s)) times ``sqrt(weight)``
-    (weight per (m/s^2)^2); Jacobian (75, len(vars)) over the three frames' variables and the
-    shared shape.  ``steps`` defaults to 1 s each: the plain second difference.
-
-    Attributes:
-        states: three FitStates (frames t-1, t, t+1); index: their global index arrays.
-    """
-
-    name = "smooth keypoints"
-
-    def __init__(self, states, index, weight, steps=(1.0, 1.0)):
-        self.states, self.index, self.weight = states, index, weight
-        self.steps = tuple(float(h) for h in steps)
-        self.coefficients = acceleration_coefficients(*self.steps)
-        self._m = _Merged(index)
-        self.vars = self._m.vars
-
-    def residuals(self, x, with_jacobian=True):
-        ks, Js = [], []
-        for st, idx, c in zip(self.states, self.index, self.coefficients):
-            st.at(x[idx])
-            st.want_jacobian = with_jacobian
-            try:
-                k, J = st.keypoints()
-            finally:
-                st.want_jacobian = True
-            ks.append(c * k)
-            Js.append(c * np.asarray(J).reshape(-1, len(idx)))
-        w = np.sqrt(self.weight)
-        return w * sum(ks).reshape(-1), w * self._m.merge(Js)
-
-
-class PoseAcceleration:
-    """``smooth pose``: ``sqrt(w) a_t`` for every frame variable (translation: m/s^2, rotations:
-    rad/s^2; ``acceleration_coefficients`` of the time steps ``steps`` (s), default 1 s each:
-    the plain second difference); weight per (m/s^2)^2 / (rad/s^2)^2; linear, residuals (n,),
-    Jacobian (n, 3n)."""
-
-    name = "smooth pose"
-
-    def __init__(self, frame_vars, weight, steps=(1.0, 1.0)):
-        self.frame_vars = frame_vars  # three (n,) index arrays of the frame variables
-        self.weight = weight
-        self.steps = tuple(float(h) for h in steps)
-        self.coefficients = np.sqrt(weight) * acceleration_coefficients(*self.steps)
-        self.vars = np.concatenate(frame_vars)
-        n = len(frame_vars[0])
-        self._J = np.hstack([c * np.eye(n) for c in self.coefficients])
-
-    def residuals(self, x, with_jacobian=True):
-        a, b, c = (x[v] for v in self.frame_vars)
-        ca, cb, cc = self.coefficients
-        return ca * a + cb * b + cc * c, self._J
-
-
-class ContactStatic:
-    """``contact static``: ``sqrt(w) (v_t - v_{t-1}) / step`` (the vertices' velocity, m/s,
-    world frame; ``step``: seconds between the two frames, default 1 s: the displacement) for
-    the vertices whose scene SDF is below ``threshold`` (m) at both frames (the mask is decided
-    at each evaluation and not differentiated); weight per (m/s)^2; residuals (3N,), Jacobian
-    (3N, len(vars)).
-
-    Attributes:
-        states, index: two frames' FitStates and global index arrays (t-1, t).
-        points: PointSet of the candidate vertices; sdf: the scene SDF (``query``).
-    """
-
-    name = "contact static"
-
-    def __init__(self, states, index, points, sdf, weight, threshold=0.02, step=1.0):
-        self.states, self.index, self.points, self.sdf = states, index, points, sdf
-        self.weight, self.threshold = weight, threshold
-        if not float(step) > 0:
-            raise ValueError(f"time step must be positive, got {step}")
-        self.step = float(step)
-        self._m = _Merged(index)
-        self.vars = self._m.vars
-
-    def residuals(self, x, with_jacobian=True):
-        vs, Js = [], []
-        for st, idx in zip(self.states, self.index):
-            st.at(x[idx])
-            st.want_jacobian = with_jacobian
-            try:
-                v, J = st.points(self.points)
-            finally:
-                st.want_jacobian = True
-            vs.append(v)
-            Js.append(np.asarray(J))
-        on = (self.sdf.query(vs[0]) < self.threshold) & (self.sdf.query(vs[1]) < self.threshold)
-        w = (np.sqrt(self.weight) / self.step) * on.astype(float)
-        r = (w[:, None] * (vs[1] - vs[0])).reshape(-1)
-        J0 = (w[:, None, None] * -Js[0]).reshape(-1, len(self.index[0]))
-        J1 = (w[:, None, None] * Js[1]).reshape(-1, len(self.index[1]))
-        return r, self._m.merge([J0, J1])
 
 
 def interpolate_missing(params: list[BodyParams | None], times=None) -> tuple[list[BodyParams], list[int]]:
@@ -528,200 +344,87 @@ def track(model: BodyModel, frames: list[FrameData | None], config: FitConfig, s
     return out
 
 
-def _placeholder(frames: list[FrameData | None]) -> FrameData:
-    """FrameData for a frame without detection: zero-confidence keypoints, a neighbour's camera
-    and scene (so the priors, scene rows and the in-front-of-camera row still apply)."""
-    ref = next(f for f in frames if f is not None)
-    return FrameData(keypoints=np.zeros((25, 3)), camera=ref.camera, scene=ref.scene, depth_points_W=None,
-                     name="(no detection)")
+def window_config(cfg: SequenceConfig) -> tuple[FitConfig, Stage]:
+    """The frame configuration and the stage a window's program is built with: the frame
+    config with the window's E_C band, and its last stage with every variable free (a window
+    fits translation, rotations, pose and the shared shape)."""
+    fc = cfg.frame
+    if cfg.contact_max_distance is not None:  # the window's E_C band (tracking keeps the frame's)
+        fc = fc.with_(contact_max_distance=cfg.contact_max_distance)
+    stage = replace(fc.stages[-1], name="window", free_translation=True, free_global=True, free_body=True,
+                    free_shape=True)
+    return fc, stage
 
 
-@dataclass
-class WindowProblem:
-    """The blocks of one window's program at one active-set round (plain numpy).
+def window_terms(cfg: SequenceConfig):
+    """A callable(problem) adding the window's temporal terms (``temporal.py``), with the time
+    steps of ``problem.times`` in seconds; ``contact static`` wherever the frames have a scene."""
 
-    Attributes:
-        win: index bookkeeping; states: (T,) FitStates; bases: (T,) BodyParams the states
-            keep fixed values from; cost_blocks, con_blocks: blocks over the global vector;
-        lb, ub, x0: bounds and start (size win.size); frame_of: per block, its frame (or
-            the first frame of a temporal block, -1 for the shape prior).
-    """
+    def add(problem: FitProblem):
+        model, T_ = problem.model, problem.T
+        h = np.diff(problem.times)
+        st, idx, fv = problem.states, problem.index, problem.frame_vars
+        for t in range(1, T_ - 1):
+            steps = (h[t - 1], h[t])
+            if cfg.keypoint_accel > 0:
+                problem.add_cost(KeypointAcceleration(st[t - 1:t + 2], idx[t - 1:t + 2], cfg.keypoint_accel, steps), t - 1)
+            if cfg.pose_accel > 0:
+                problem.add_cost(PoseAcceleration(fv[t - 1:t + 2], cfg.pose_accel, steps), t - 1)
+        scene = next((f.scene for f in problem.data if f is not None and f.scene is not None), None)
+        if scene is not None and cfg.contact_static > 0:
+            parts = [p for p in cfg.contact_parts if p in model.contact_sets]
+            ids = body_samples(model, "static", contact_union(model.contact_sets, parts), cfg.contact_vertices)
+            pts = model.vertex_points(ids)
+            for t in range(1, T_):
+                problem.add_cost(ContactStatic(st[t - 1:t + 1], idx[t - 1:t + 1], pts, scene.sdf, cfg.contact_static,
+                                               cfg.contact_threshold, h[t - 1]), t - 1)
 
-    win: _Window
-    states: list
-    bases: list
-    cost_blocks: list
-    con_blocks: list
-    lb: np.ndarray
-    ub: np.ndarray
-    x0: np.ndarray
-    cost_frames: list
-    con_frames: list
+    return add
 
 
 def window_problem(model: BodyModel, frames: list[FrameData | None], init: list[BodyParams], cfg: SequenceConfig,
                    pinned: dict[int, BodyParams] | None = None, shape: np.ndarray | None = None,
-                   extra: dict[int, np.ndarray] | None = None, x0: np.ndarray | None = None,
-                   scan: dict[int, np.ndarray] | None = None, times=None) -> WindowProblem:
-    """Build one window's blocks (see the module docstring).
+                   times=None) -> FitProblem:
+    """One window's ``FitProblem`` (``core.build_problem`` with the window's stage and temporal
+    terms; its non-penetration rows are placed by ``core.solve_rounds``).
 
     Args:
         frames: (T,) FrameData, None where the frame has no detection.
         init: (T,) starting BodyParams (no None: interpolate first).
         pinned: frame index -> BodyParams whose pose and translation are fixed.
         shape: (S,) fixed shape for the window (None: free, with the shape prior).
-        extra: frame index -> vertex ids found penetrating in an earlier round (rows added).
-        x0: start vector (default: packed ``init``).
-        scan: frame index -> vertex ids whose rows are on the scan (the grid misjudged them:
-            ``frame.ActiveSet``, ``frame.scan_rows``); they get no grid row.
         times: (T,) frame times in seconds, strictly increasing (default: ``cfg.fps`` apart).
     """
-    fc = cfg.frame
-    if cfg.contact_max_distance is not None:  # the window's E_C band (tracking keeps the frame's)
-        fc = fc.with_(contact_max_distance=cfg.contact_max_distance)
-    T_ = len(frames)
-    h = np.diff(_times(T_, cfg.fps, times))  # (T-1,) seconds between frames t and t+1
-    win = _Window(model, T_, model.n_shape)
-    stage = fc.stages[-1]
-    states = [FitState(model, win.layout, init[t]) for t in range(T_)]
-    x0 = win.pack(init) if x0 is None else x0.copy()
-    lb, ub = np.full(win.size, -np.inf), np.full(win.size, np.inf)
-    flb, fub = win.layout.bounds()
-    for t in range(T_):
-        lb[win.index[t]], ub[win.index[t]] = flb, fub
-    for t, p in (pinned or {}).items():
-        xi = win.layout.pack(p)[: win.frame_size]
-        lb[win.frame_vars[t]] = ub[win.frame_vars[t]] = x0[win.frame_vars[t]] = xi
-    if shape is not None:
-        lb[win.shape_idx] = ub[win.shape_idx] = x0[win.shape_idx] = np.asarray(shape, float)
-    x0 = np.clip(x0, lb, ub)
-    known = [f for f in frames if f is not None]
-    scene = next((f.scene for f in known if f.scene is not None), None)
-    ctx_base: dict = {"upright": True, "depth": None}
-    if fc.uses_scene and scene is not None:
-        ctx_base.update(scene_context(model, fc))
-    cost_blocks, con_blocks, cost_frames, con_frames = [], [], [], []
-    if shape is None:
-        shape_prior = T.ShapePrior(win.layout, mean=model.default_shape, std=np.full(model.n_shape, 0.15),
-                                   weight=stage.shape_prior)
-        cost_blocks.append(FrameBlock(shape_prior, states[0], win.index[0]))
-        cost_frames.append(-1)
-    extra, scan = extra or {}, scan or {}
-    for t, data in enumerate(frames):
-        data = _placeholder(frames) if data is None else data
-        ctx = dict(ctx_base)
-        if fc.uses_scene and scene is not None and fc.penetration != "off":
-            p_t = win.layout.unpack(x0[win.index[t]], init[t])
-            on_scan = scan.get(t, np.zeros(0, dtype=int))
-            ctx["pen_points"] = _screened_penetration_points(model, p_t, scene.sdf, ctx["pen_candidates"], fc,
-                                                             extra.get(t, ()), exclude=on_scan)
-            ctx["scan_points"] = model.vertex_points(on_scan) if len(on_scan) else None
-        if fc.uses_depth and data.depth_points_W is not None:
-            ctx.update(depth_context(model, fc, data.depth_points_W))
-        costs, constraints, linear = _stage_terms(model, states[t], win.layout, stage, data, fc, ctx)
-        costs = [c for c in costs if not isinstance(c, T.ShapePrior)]  # one shape prior per window
-        for c in costs:
-            cost_blocks.append(FrameBlock(c, states[t], win.index[t]))
-            cost_frames.append(t)
-        for c in constraints:
-            con_blocks.append(FrameBlock(c, states[t], win.index[t]))
-            con_frames.append(t)
-        for term in linear:
-            A, lo, hi = term.linear()
-            con_blocks.append(LinearBlock(term.name, A, lo, hi, win.index[t][term.variables(win.layout)]))
-            con_frames.append(t)
-    for t in range(1, T_ - 1):
-        tri = [states[t - 1], states[t], states[t + 1]]
-        idx = [win.index[t - 1], win.index[t], win.index[t + 1]]
-        steps = (h[t - 1], h[t])
-        if cfg.keypoint_accel > 0:
-            cost_blocks.append(KeypointAcceleration(tri, idx, cfg.keypoint_accel, steps))
-            cost_frames.append(t - 1)
-        if cfg.pose_accel > 0:
-            cost_blocks.append(PoseAcceleration([win.frame_vars[t - 1], win.frame_vars[t], win.frame_vars[t + 1]],
-                                                cfg.pose_accel, steps))
-            cost_frames.append(t - 1)
-    if scene is not None and cfg.contact_static > 0:
-        parts = [p for p in cfg.contact_parts if p in model.contact_sets]
-        ids = body_samples(model, "static", contact_union(model.contact_sets, parts), cfg.contact_vertices)
-        pts = model.vertex_points(ids)
-        for t in range(1, T_):
-            cost_blocks.append(ContactStatic([states[t - 1], states[t]], [win.index[t - 1], win.index[t]], pts,
-                                             scene.sdf, cfg.contact_static, cfg.contact_threshold, h[t - 1]))
-            cost_frames.append(t - 1)
-    return WindowProblem(win=win, states=states, bases=list(init), cost_blocks=cost_blocks, con_blocks=con_blocks,
-                         lb=lb, ub=ub, x0=x0, cost_frames=cost_frames, con_frames=con_frames)
+    fc, stage = window_config(cfg)
+    t_ = _times(len(frames), cfg.fps, times)
+    return build_problem(model, frames, list(init), stage, fc, times=t_, pinned=pinned, shape=shape,
+                         window_terms=window_terms(cfg), name="window")
 
 
 def fit_window(model: BodyModel, frames: list[FrameData | None], init: list[BodyParams], cfg: SequenceConfig,
-               pinned: dict[int, BodyParams] | None = None, shape: np.ndarray | None = None, times=None):
-    """Solve one window's sequence program from ``init`` (T BodyParams, no None).
+               pinned: dict[int, BodyParams] | None = None, shape: np.ndarray | None = None, times=None,
+               customize=None):
+    """Solve one window's program from ``init`` (T BodyParams, no None) with the frame
+    config's solver (``cfg.frame.solver.name``; "gn" by default), through the same active-set
+    loop as a frame's stage (``core.solve_rounds``: ``cfg.rounds`` grid rounds plus the exact
+    rounds on the scan), within ``cfg.time_limit`` seconds.
 
     ``pinned`` frames keep their pose and translation; ``shape`` (S,) fixes the shape;
-    ``times``: (T,) frame times in seconds (default: ``cfg.fps`` apart).
-    Active-set rounds over the whole window, one ``frame.ActiveSet`` per free frame (as a
-    frame's stage: ``cfg.rounds`` solves for rows found on the grid, plus ``frame.EXACT_ROUNDS``
-    for rows the grid misjudged on the scan when ``cfg.frame.exact_check``, whose vertices
-    already misjudged at the start have rows on the scan from the first solve).
-    Returns ((T,) fitted BodyParams, SolveReport of the last round with ``time`` over all
-    rounds, ``rounds`` and ``scan`` (frame index -> ``frame.ScanCheck`` of the free frames on
-    the scan; empty without the exact check).  A free frame deeper than ``exact_limit``
-    inside the scan makes the report unsuccessful, its status naming the frames.
+    ``times``: (T,) frame times in seconds (default: ``cfg.fps`` apart); ``customize``:
+    optional callable(problem, stage) called on the window's program before it is solved.
+    Returns ((T,) fitted BodyParams, SolveReport with ``rounds``, ``scan`` (frame index ->
+    ``ScanCheck`` of the free frames) and, when a free frame ends deeper than ``exact_limit``
+    inside the scan, success False and the frames named in its status).
     """
-    fc = cfg.frame
-    scene = next((f.scene for f in frames if f is not None and f.scene is not None), None)
-    check = fc.uses_scene and scene is not None and fc.penetration == "constraint"
-    exact_rounds = EXACT_ROUNDS if fc.exact_check else 0
-    t_start = time.perf_counter()
-    active = {t: ActiveSet() for t in range(len(frames)) if not (pinned and t in pinned)}
-    if check and exact_rounds:  # vertices the grid misjudges at the start get rows on the scan at once
-        for t, a in active.items():
-            a.update_scan(model, init[t], scene, fc)
-    x = None
-    report = None
-    problem = None
-    bases = list(init)
-    grid_rounds = 0
-    for round_ in range(max(cfg.rounds, 1) + exact_rounds):  # active-set rounds over the whole window
-        # Each round's states start from the last round's solution, so every frame's L2 pose
-        # prior is centred on the mode nearest its current pose (``frame.nearest_pose_mode``).
-        problem = window_problem(model, frames, bases, cfg, pinned, shape, {t: a.grid for t, a in active.items()},
-                                 x, {t: a.scan for t, a in active.items()}, times)
-        groups = list(problem.win.index)
-        report = solve_blocks(problem.cost_blocks, problem.con_blocks, problem.lb, problem.ub, problem.x0,
-                              damping_groups=groups, max_iterations=cfg.iterations, ftol=cfg.ftol,
-                              feasibility=fc.solver.feasibility)
-        x = report.x
-        if not check:
-            break
-        params = problem.win.unpack(x, init)
-        bases = params
-        # Every free frame's skin on the grid; when no frame found grid rows missing (or the
-        # grid rounds are spent), every free frame on the scan (one exact round for all).
-        if grid_rounds < max(cfg.rounds, 1) - 1:
-            if any([a.update_grid(model, params[t], scene, fc) for t, a in active.items()]):
-                grid_rounds += 1
-                continue
-        if not fc.exact_check:
-            break
-        used = max((a.exact_rounds for a in active.values()), default=0)
-        if not any([a.update_scan(model, params[t], scene, fc, add=used < exact_rounds) for t, a in active.items()]):
-            break
-        for a in active.values():
-            a.exact_rounds = used + 1
-    report.time = time.perf_counter() - t_start
-    report.rounds = round_ + 1
-    report.scan = {t: a.check for t, a in active.items() if a.check is not None}
-    on_scan = [len(a.scan) for a in active.values() if len(a.scan)]
-    if on_scan:
-        used = max(a.exact_rounds for a in active.values())
-        report.status = (f"{report.status}; {used} exact rounds ({sum(on_scan)} rows on the scan in "
-                         f"{len(on_scan)} frames)")
-    bad = {t: c.infeasible(fc) for t, c in report.scan.items() if c.infeasible(fc) is not None}
-    if bad:
-        report.success = False
-        report.status = f"{report.status}; " + "; ".join(f"frame {t}: {r}" for t, r in sorted(bad.items()))
-    return problem.win.unpack(report.x, init), report
+    fc, stage = window_config(cfg)
+    problem = window_problem(model, frames, init, cfg, pinned, shape, times)
+    if customize is not None:
+        customize(problem, stage)
+    name = fc.solver.name
+    iterations = cfg.iterations if name == "gn" or name in POLISH else stage.max_iterations
+    return solve_rounds(problem, name, iterations, max_rounds=max(cfg.rounds, 1), time_limit=cfg.time_limit,
+                        feasibility=fc.solver.feasibility, options=dict(fc.solver.options),
+                        polish_iterations=fc.solver.polish_iterations, ftol=cfg.ftol)
 
 
 def window_cost(model: BodyModel, frames: list[FrameData | None], params: list[BodyParams], cfg: SequenceConfig,
@@ -730,35 +433,7 @@ def window_cost(model: BodyModel, frames: list[FrameData | None], params: list[B
     pose prior centred on the mode nearest its own pose (a max-mixture prior, as per frame), so
     solutions reached from different seeds are compared on the same cost."""
     problem = window_problem(model, frames, params, cfg, pinned, shape, times=times)
-    return float(sum(float(r @ r) for r, _ in (b.residuals(problem.x0, with_jacobian=False)
-                                                for b in problem.cost_blocks)))
-
-
-def mode_seed(model: BodyModel, frames: list[FrameData | None], seed: list[BodyParams], cfg: SequenceConfig,
-              mode: str, fixed=frozenset(), times=None) -> list[BodyParams]:
-    """A window seed with every frame not in ``fixed`` put in the start pose ``mode`` (its
-    translation and global rotation kept), slid along its camera ray to the depth the scene
-    supports (``frame.scene_depth_search``, as the per-frame fit does before its scene stage),
-    then Gaussian-smoothed in time (``cfg.init_sigma`` s; ``times``: (T,) seconds).  Without a
-    scene only the pose changes."""
-    fc = cfg.frame
-    pose = start_pose(model, mode)
-    known = [f for f in frames if f is not None]
-    scene = next((f.scene for f in known if f.scene is not None), None)
-    ctx = scene_context(model, fc) if scene is not None else None
-    out = []
-    for t, p in enumerate(seed):
-        if t in fixed:
-            out.append(p)
-            continue
-        q = p.copy()
-        q.pose = pose.copy()
-        if ctx is not None:
-            data = frames[t] if frames[t] is not None else _placeholder(frames)
-            data = data if data.scene is not None else replace(data, scene=scene)
-            q = scene_depth_search(model, q, data, fc, ctx)[0]
-        out.append(q)
-    return smooth_params(out, cfg.init_sigma, fixed=set(fixed), times=_times(len(out), cfg.fps, times))
+    return float(sum(problem.cost_terms(problem.x0).values()))
 
 
 def _seed_gap(ka: np.ndarray, kb: np.ndarray) -> float:
@@ -771,8 +446,7 @@ def fit_window_candidates(model: BodyModel, frames: list[FrameData | None], seed
                           shape: np.ndarray | None = None, tracked: dict[str, list[BodyParams]] | None = None,
                           times=None):
     """Solve a window from ``seed``, from each ``tracked`` seed (label -> (T,) BodyParams, see
-    ``tracked_seeds``) and from one ``mode_seed`` per ``cfg.mode_candidates`` (``times``: (T,)
-    frame times in seconds, default ``cfg.fps`` apart); keep the feasible
+    ``tracked_seeds``; ``times``: (T,) frame times in seconds, default ``cfg.fps`` apart); keep the feasible
     solution of lowest ``window_cost`` (the least violating when none is).  A seed within
     ``cfg.candidate_gap`` of one listed before it is not solved; with
     ``cfg.candidate_iterations`` the seeds are compared after a short solve and only the
@@ -781,13 +455,13 @@ def fit_window_candidates(model: BodyModel, frames: list[FrameData | None], seed
     Returns ((T,) BodyParams, SolveReport of the kept solve with ``time`` over all candidates,
     ``candidate`` (its label: "seed", "forward", "backward" or the mode), ``candidates`` (label
     -> window cost; empty when only the seed was solved, where nothing is compared) and
-    ``skipped`` (labels of seeds too close to an earlier one)).
+    ``skipped`` (labels of seeds too close to an earlier one)).  The label is "seed",
+    "forward" or "backward".
     """
     t0 = time.perf_counter()
     fixed = set(pinned or {})
     free = [t for t in range(len(frames)) if t not in fixed]
     seeds = [("seed", seed)] + list((tracked or {}).items())
-    seeds += [(m, mode_seed(model, frames, seed, cfg, m, fixed, times)) for m in cfg.mode_candidates]
     kept, skipped, kept_kp = [], [], []  # a seed's keypoints are computed once, compared with each kept one
     for label, s in seeds:
         kp = _keypoints_3d(model, s, free)

@@ -155,6 +155,10 @@ class PosePrior(Term):
     def variables(self, layout):
         return self._vars
 
+    def set_mean(self, mean: np.ndarray):
+        """Move the prior's centre (per pose variable, radians): a round's nearest mode."""
+        self._mean = np.asarray(mean, float).copy()
+
     def residuals(self, state: FitState):
         theta = state.x[self._vars]
         return self._sqrt_w * (theta - self._mean), np.diag(self._sqrt_w)

@@ -1,0 +1,158 @@
+"""Non-penetration rows across active-set rounds, and the exact check on the scan (plain numpy).
+
+A stage (or window) starts with rows for the skin vertices near the scene; after each solve
+every skin vertex is checked on the grid, then on the scan itself (``Scene.exact``), and the
+vertices found deeper than the tolerance get rows (``ActiveSet``).  ``fit/core.py`` places the
+rows into the program between rounds.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from prox_drake.body import BodyModel, BodyParams
+from prox_drake.fit import terms as T
+from prox_drake.fit.config import FitConfig
+
+
+def screened_rows(model, params, sdf, candidates, config, extra=(), exclude=()):
+    """PointSet of the vertices that get a non-penetration row on the grid: candidates within
+    ``screen_distance`` of the scene (or inside it), plus any ``extra`` ids found penetrating
+    after a solve, less the ``exclude`` ids (vertices whose row is on the scan: ``ActiveSet``)."""
+    if len(exclude):
+        keep = ~np.isin(candidates, exclude)
+        candidates = candidates[keep] if keep.any() else candidates
+        extra = np.setdiff1d(extra, exclude)
+    v = model.forward(params, vertex_ids=candidates).vertices
+    d = sdf.query(v)
+    ids = candidates[d < config.screen_distance]
+    if len(extra):
+        ids = np.union1d(ids, extra)
+    if len(ids) == 0:
+        ids = candidates[np.argsort(d)[:10]]
+    return model.vertex_points(ids)
+
+
+
+# ----------------------------------------------------------------------------- active set
+ACTIVE_SLACK = 1e-3  # m beyond penetration_tolerance before a vertex counts as penetrating
+EXACT_ROUNDS = 2  # re-solves a stage (or window) may spend on rows the grid misjudged
+
+
+@dataclass
+class ScanCheck:
+    """Exact signed distances of a body's skin vertices to the scan (``Scene.exact``).
+
+    Attributes:
+        depth: deepest penetration on the scan (m, >= 0) over every skin vertex.
+        deep: (n,) skin vertex ids deeper than ``penetration_tolerance`` + ``ACTIVE_SLACK``.
+        beyond: how many skin vertices are deeper than ``exact_limit``.
+        rounds: re-solves spent on rows from the exact check before this check.
+        time: seconds of the query.
+    """
+
+    depth: float
+    deep: np.ndarray
+    beyond: int
+    rounds: int = 0
+    time: float = 0.0
+
+    def infeasible(self, config: FitConfig) -> str | None:
+        """The reason when deeper than ``config.exact_limit`` inside the scan, else None."""
+        if self.depth <= config.exact_limit:
+            return None
+        return (f"infeasible: {self.beyond} vertices up to {1e3 * self.depth:.1f} mm inside the scan after "
+                f"{self.rounds} exact rounds")
+
+
+def scan_check(model: BodyModel, params: BodyParams, scene, config: FitConfig, rounds: int = 0) -> ScanCheck:
+    """Check every skin vertex of ``params`` against the scan's exact signed distance
+    (closest point on the mesh, PROX Eq. 6 pseudo-normal sign: ``scene.exact``)."""
+    t0 = time.perf_counter()
+    ids = model.surface_ids
+    d = scene.exact.query(model.forward(params, vertex_ids=ids).vertices)
+    deep = ids[d < -config.penetration_tolerance - ACTIVE_SLACK]
+    return ScanCheck(depth=float(max(-d.min(), 0.0)), deep=deep, beyond=int((d < -config.exact_limit).sum()),
+                     rounds=rounds, time=time.perf_counter() - t0)
+
+
+
+def scan_rows(scene, points, config: FitConfig) -> T.Penetration:
+    """Non-penetration rows of the vertices the grid misjudged (``points``), on the scan:
+    ``d_scan(v) >= -tol``, the scan's exact signed distance with its exact gradient
+    (``PseudoNormalSDF.query``; the pseudo-normal inside a face), evaluated at every iteration
+    so the closest feature follows the vertex.  (Tangent planes at the round's start and a
+    grid offset per row were measured and dropped: benchmarks/RESULTS.md, "Exact check on the
+    scan".)"""
+    return T.Penetration(scene.exact, points, tolerance=config.penetration_tolerance, name="penetration (scan)")
+
+
+@dataclass
+class ActiveSet:
+    """The non-penetration rows of one body across a stage's (or window's) active-set rounds.
+
+    After each solve ``update`` checks every skin vertex on the grid; vertices deeper than the
+    tolerance (+ ``ACTIVE_SLACK``) that had no row get one (``grid``).  Once the grid finds
+    none (or its rounds are spent), every skin vertex is checked on the scan itself
+    (``scan_check``); vertices the grid accepted but the scan puts deeper get rows on the scan
+    (``scan``, see ``scan_rows``) and replace their grid rows.  Shared by ``fit_frame``'s stages
+    and ``sequence.fit_window`` (one per frame).
+
+    Attributes:
+        grid: ids added to the grid rows; scan: ids with rows on the scan; exact_rounds:
+        re-solves triggered by the scan; check: the last ``ScanCheck`` (at the last solve).
+    """
+
+    grid: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    scan: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    exact_rounds: int = 0
+    check: ScanCheck | None = None
+
+    def scan_points(self, model: BodyModel):
+        """PointSet of the scan rows, or None."""
+        return model.vertex_points(self.scan) if len(self.scan) else None
+
+    def update(self, model: BodyModel, params: BodyParams, scene, config: FitConfig, rows: np.ndarray | None = None,
+               grid_round: bool = True, exact_rounds: int = 0) -> str | None:
+        """Add the rows ``params`` (the last solve) shows missing; which kind, or None.
+
+        Args:
+            rows: the grid rows the solve had (default: ``grid``); an offender already among
+                them is not added again.
+            grid_round: whether a grid round may still be spent.
+            exact_rounds: how many re-solves the scan may trigger in all (0: check only).
+
+        Returns "grid" or "scan" when rows were added (re-solve), None when the set is final.
+        """
+        if grid_round and self.update_grid(model, params, scene, config, rows):
+            return "grid"
+        if config.exact_check and self.update_scan(model, params, scene, config, self.exact_rounds < exact_rounds):
+            self.exact_rounds += 1
+            return "scan"
+        return None
+
+    def update_grid(self, model: BodyModel, params: BodyParams, scene, config: FitConfig,
+                    rows: np.ndarray | None = None) -> bool:
+        """Add grid rows for skin vertices deeper than the tolerance on the grid that had none
+        (in ``rows``, default ``grid``; vertices with rows on the scan are judged there)."""
+        rows = self.grid if rows is None else rows
+        surface = model.surface_ids
+        d = scene.sdf.query(model.forward(params, vertex_ids=surface).vertices)
+        bad = surface[d < -config.penetration_tolerance - ACTIVE_SLACK]
+        new = np.setdiff1d(np.setdiff1d(bad, rows), self.scan)
+        self.grid = np.union1d(self.grid, new)
+        return len(new) > 0
+
+    def update_scan(self, model: BodyModel, params: BodyParams, scene, config: FitConfig, add: bool = True) -> bool:
+        """Check every skin vertex on the scan (``check``); when ``add``, give the vertices
+        deeper than the tolerance there rows on the scan.  True when rows were added."""
+        self.check = scan_check(model, params, scene, config, self.exact_rounds)
+        new = np.setdiff1d(self.check.deep, self.scan)
+        if not add or len(new) == 0:
+            return False
+        self.scan = np.union1d(self.scan, new)
+        return True
+

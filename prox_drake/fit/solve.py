@@ -1,0 +1,167 @@
+"""Solve a ``FitProblem`` with any solver: one entry point, one tally (imports pydrake).
+
+``solve(problem, solver)`` with ``solver`` one of ``SOLVERS``:
+
+* "gn": the Gauss-Newton SQP (``gn.py``) over the program: residuals of our bindings from the
+  problem's registry, every other binding through the binding itself;
+* "snopt", "ipopt": Drake's solvers on ``problem.prog`` (bounds, costs, constraints as they are);
+* "gn+snopt", "gn+ipopt": Gauss-Newton, then the reference solver from its answer, kept when
+  it ends no less feasible (a polish, and a cross-check: ``polish`` holds both reports);
+* "lbfgs": scipy's L-BFGS-B on the costs and bounds only (the PROX-style penalty baseline;
+  constraints are ignored, reported as violated).
+
+Every report's ``cost_terms``, ``max_violation`` and ``violated`` come from the program itself
+(``FitProblem.cost_terms`` / ``violations``), so solvers are compared on the same figures.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+import time
+
+import numpy as np
+from pydrake.solvers import CommonSolverOption, IpoptSolver, SnoptSolver, SolverOptions
+from scipy.optimize import minimize
+
+from prox_drake.fit.gn import GNOptions, GNView, solve_view
+from prox_drake.fit.problem import FitProblem
+from prox_drake.fit.report import SolveReport
+
+SOLVERS = ("gn", "snopt", "ipopt", "gn+snopt", "gn+ipopt", "lbfgs")
+POLISH = {"gn+snopt": "snopt", "gn+ipopt": "ipopt"}
+
+
+def solve(problem: FitProblem, solver: str = "gn", x0: np.ndarray | None = None, iterations: int = 30,
+          time_limit: float | None = None, feasibility: float = 1e-4, options: dict | None = None,
+          polish_iterations: int = 15, ftol: float = 1e-4) -> SolveReport:
+    """Solve ``problem`` from ``x0`` (default ``problem.x0``).
+
+    Args:
+        solver: one of ``SOLVERS``.
+        iterations: iteration limit (Gauss-Newton iterations; SNOPT major / IPOPT iterations
+            unless ``options`` sets them).
+        time_limit: seconds (None: none); Gauss-Newton returns its best feasible iterate with
+            the status "time limit", IPOPT gets ``max_wall_time``, SNOPT ``Time limit``.
+        feasibility: violation above which a binding is reported violated.
+        options: extra options of SNOPT / IPOPT (Drake option keys).
+        polish_iterations: iteration limit of the reference solver after Gauss-Newton.
+        ftol: Gauss-Newton's relative cost decrease at convergence.
+    """
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
+    x0 = problem.x0 if x0 is None else np.asarray(x0, float)
+    if solver == "gn" or solver in POLISH:
+        groups = list(problem.index) if problem.T > 1 else None
+        report = solve_view(GNView.of(problem), x0, GNOptions(max_iterations=iterations, feasibility=feasibility,
+                                                              time_limit=time_limit, ftol=ftol), damping_groups=groups)
+        report = _tally(problem, report, feasibility)
+        if solver in POLISH:
+            remaining = None if time_limit is None else max(time_limit - report.time, 0.1)
+            polished = _nlp(problem, report.x, POLISH[solver], polish_iterations, remaining, feasibility, options)
+            keep = polished.max_violation <= max(report.max_violation, 10 * feasibility)
+            kept = polished if keep else report
+            out = SolveReport(x=kept.x, success=report.success and kept.max_violation <= 10 * feasibility,
+                              status=f"gn: {report.status}; {POLISH[solver]}: {polished.status}"
+                                     + ("" if keep else " (not kept)"),
+                              solver=solver, iterations=report.iterations + max(polished.iterations, 0),
+                              time=report.time + polished.time, cost_terms=kept.cost_terms,
+                              max_violation=kept.max_violation, violated=kept.violated, history=report.history,
+                              qp_solves=report.qp_solves)
+            out.polish = {"gn": report, POLISH[solver]: polished}
+            return out
+        return report
+    if solver == "lbfgs":
+        return _tally(problem, _lbfgs(problem, x0, iterations), feasibility)
+    return _nlp(problem, x0, solver, iterations, time_limit, feasibility, options)
+
+
+def _tally(problem: FitProblem, report: SolveReport, feasibility: float) -> SolveReport:
+    report.cost_terms = problem.cost_terms(report.x)
+    report.max_violation, report.violated = problem.violations(report.x, feasibility)
+    return report
+
+
+def _nlp(problem, x0, solver, iterations, time_limit, feasibility, options) -> SolveReport:
+    opts = dict(options or {})
+    key = "Major iterations limit" if solver == "snopt" else "max_iter"
+    opts.setdefault(key, int(iterations))
+    if time_limit is not None:
+        if solver == "ipopt":
+            opts.setdefault("max_wall_time", float(time_limit))
+        else:
+            opts.setdefault("Time limit", float(time_limit))
+            opts.setdefault("Timing level", 3)
+    result, elapsed, n_iter, status = run_nlp(problem.prog, x0, solver, opts)
+    x = result.GetSolution(problem.x)
+    return _tally(problem, SolveReport(x=x, success=bool(result.is_success()), status=status, solver=solver,
+                                       iterations=n_iter, time=elapsed, cost_terms={}, max_violation=0.0,
+                                       violated=[]), feasibility)
+
+
+def _lbfgs(problem: FitProblem, x0, iterations) -> SolveReport:
+    view = GNView.of(problem)
+    t0 = time.perf_counter()
+
+    def fun(x):
+        models, f, _ = view.evaluate(x)
+        grad = np.zeros(len(x))
+        for b, r, J in models:
+            if len(r):
+                np.add.at(grad, b.vars, 2.0 * r @ J)
+        return f, grad
+
+    bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b) for a, b in zip(view.lb, view.ub)]
+    res = minimize(fun, np.clip(x0, view.lb, view.ub), jac=True, method="L-BFGS-B", bounds=bounds,
+                   options={"maxiter": int(iterations), "maxcor": 30})
+    return SolveReport(x=res.x, success=bool(res.success), status=str(res.message), solver="lbfgs",
+                       iterations=int(res.nit), time=time.perf_counter() - t0, cost_terms={}, max_violation=0.0,
+                       violated=[])
+
+
+def run_nlp(prog, x0: np.ndarray, solver: str = "snopt", options: dict | None = None, label: str = ""):
+    """Solve a MathematicalProgram with SNOPT or IPOPT (our default tolerances, overridden by
+    ``options``) from ``x0``.  Returns (result, wall seconds, iterations from the solver's log,
+    status string)."""
+    opts = SolverOptions()
+    if solver == "snopt":
+        s = SnoptSolver()
+        defaults = {"Major optimality tolerance": 1e-4, "Major feasibility tolerance": 1e-5,
+                    "Major iterations limit": 300, "Iterations limit": 100000}
+    elif solver == "ipopt":
+        s = IpoptSolver()
+        defaults = {"max_iter": 300, "tol": 1e-4, "constr_viol_tol": 1e-5, "print_level": 0}
+    else:
+        raise ValueError(f"unknown solver {solver!r} (snopt or ipopt)")
+    defaults.update(options or {})
+    for key, value in defaults.items():
+        opts.SetOption(s.solver_id(), key, value)
+    fd, log = tempfile.mkstemp(prefix=f"{solver}_{label}", suffix=".log")
+    os.close(fd)
+    opts.SetOption(CommonSolverOption.kPrintFileName, log)
+    t0 = time.perf_counter()
+    try:
+        result = s.Solve(prog, np.asarray(x0, float), opts)
+        elapsed = time.perf_counter() - t0
+        iterations = _iterations_from_log(log, solver)
+    finally:
+        os.unlink(log)
+    if solver == "snopt":
+        status = f"SNOPT info {result.get_solver_details().info}"
+    else:
+        status = result.get_solver_details().ConvertStatusToString()
+    return result, elapsed, iterations, status
+
+
+def _iterations_from_log(path: str, solver: str) -> int:
+    """Major iterations from the solver's print file (Drake does not report them)."""
+    try:
+        text = open(path, errors="replace").read()
+    except OSError:
+        return -1
+    if solver == "snopt":
+        m = re.findall(r"No\. of major iterations\s+(\d+)", text)
+    else:
+        m = re.findall(r"Number of Iterations\.+:\s*(\d+)", text)
+    return int(m[-1]) if m else -1
