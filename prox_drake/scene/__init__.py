@@ -31,7 +31,8 @@ class Scene:
         sdf: its signed distance grid.
         surface: exact closest-point queries on ``mesh``.
         exact: the exact signed distance to ``mesh`` (:class:`PseudoNormalSDF`: closest point on
-            the scan, PROX Eq. 6 pseudo-normal sign, the values the grid was built from), built
+            the scan, PROX Eq. 6 pseudo-normal sign with a ray vote where that is ambiguous, the
+            values the grid was built from), built
             on first use and kept (one AABB tree per scene).
     """
 

@@ -22,7 +22,10 @@ exactly.  At the last level (2-voxel cells) nodes that pass are kept individuall
 others are computed exactly.  Exact nodes are never overwritten.  Result: exact values in a
 band of a few voxels around the surface, bounded-error values farther out.
 
-Sign caveat: the Eq. 6 sign is discontinuous on flip sheets (where two surface pieces facing
+Sign: :meth:`PseudoNormalSDF.signed` (Eq. 6 pseudo-normal, with a ray visibility vote where
+the pseudo-normal is ambiguous); its normals always agree with its sign, so the side test
+above is consistent for voted nodes too.  Caveat: the sign is discontinuous on flip sheets
+(where two surface pieces facing
 different ways are equally near, e.g. behind an unwelded seam).  A sheet thinner than a coarse
 cell that no corner sees can be missed; on the benchmark scan ~5e-5 of the nodes differ in
 sign from the exact rule, all on such sheets.

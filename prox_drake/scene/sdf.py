@@ -33,7 +33,7 @@ from .mesh import mesh_hash, mesh_path, validate_mesh
 MAX_SDF_DIM = 1024
 _NPY_HEADER_SLACK = 64 * 1024  # npy header + alignment padding
 
-BUILD_VERSION = "adaptive-pseudonormal-v2"  # part of the cache key; bump when values change
+BUILD_VERSION = "adaptive-pseudonormal-rayvote-v3"  # part of the cache key; bump when values change
 
 
 class SDFGrid:

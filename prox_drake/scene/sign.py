@@ -1,4 +1,5 @@
-"""Exact signed distance to an open triangle mesh with the paper's sign rule (PROX Eq. 6).
+"""Exact signed distance to an open triangle mesh with the paper's sign rule (PROX Eq. 6),
+made robust on scans by a visibility vote where that rule is ambiguous.
 
 ``d(p) = sign((p - p_s) . n_s) * |p - p_s|`` where ``p_s`` is the closest surface point and
 ``n_s`` the angle-weighted pseudo-normal there (Baerentzen & Aanaes 2005): the face normal in
@@ -6,6 +7,13 @@ a face's interior, the mean of the incident face normals on an edge, the angle-w
 vertex normal at a vertex.  This makes the sign stable next to creases and corners; for
 watertight meshes it equals inside/outside, for open scans it is "which side of the nearest
 surface", exactly what the paper asks for.
+
+Where the pseudo-normal cannot be trusted (the closest point lies on an edge / vertex whose
+incident faces disagree about the query's side: on scans mostly
+folds of noise, e.g. a flap folded back over a table edge, issue #18, where the sign was wrong
+0.6 m out in free space), the sign is a majority vote of 40 rays: front face hit = free, back
+face hit = behind a surface, miss = no vote (:meth:`PseudoNormalSDF.ray_sign`).  Elsewhere the
+value is exactly libigl's pseudo-normal signed distance.
 
 Nearest points come from libigl's AABB tree (C++, both cores), built once per mesh; the
 pseudo-normal choice is vectorised numpy here.  All coordinates are world frame W, metres.
@@ -74,6 +82,11 @@ class PseudoNormalSDF:
         np.add.at(en, emap.ravel(), np.repeat(fn, 3, axis=0))
         self.edge_normals = _normalize(en)
         self.emap = emap.reshape(-1, 3)
+        # Incidence (CSR) for the consistency test of edge / vertex closest points: the faces
+        # of each unique edge and of each vertex.
+        self._edge_faces = _csr(emap.ravel(), np.repeat(np.arange(len(F)), 3), len(uniq))
+        self._vert_faces = _csr(F.ravel(), np.repeat(np.arange(len(F)), 3), len(V))
+        self._rays = None  # embree intersector, built on the first ambiguous query
 
     def closest(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Unsigned distance (N,), closest point (N, 3) and closest face index (N,) for points P (N, 3)."""
@@ -81,8 +94,18 @@ class PseudoNormalSDF:
         sqd, I, C = self.tree.squared_distance(self.V, self.F, P)
         return np.sqrt(np.maximum(sqd, 0.0)), C, I
 
-    def pseudo_normals(self, C: np.ndarray, I: np.ndarray) -> np.ndarray:
-        """Pseudo-normal (N, 3) at closest points C (N, 3) lying on faces I (N,)."""
+    def pseudo_normals(self, C: np.ndarray, I: np.ndarray, P: np.ndarray | None = None):
+        """Pseudo-normal (N, 3) at closest points C (N, 3) lying on faces I (N,).
+
+        With query points ``P`` (N, 3) also returns a mask (N,) of the points whose pseudo-normal
+        sign cannot be trusted: the closest point is on an edge or vertex whose incident faces
+        disagree about the side of ``P`` (some have ``(P - C) . n_f > 0``, others ``< 0``).
+        (A boundary edge has one face and keeps its plane's side, Eq. 6's "behind walls"
+        continued past a scan's open wall tops.)  On a closed, non-self-intersecting surface the
+        pseudo-normal sign is still right there, but on a scan such a feature is often a fold
+        of noise (an inverted flap at a table edge, issue #18) whose pseudo-normal points
+        anywhere, and every point of free space whose nearest feature it is inherits that sign.
+        """
         F = self.F[I]
         A, B, Cc = self.V[F[:, 0]], self.V[F[:, 1]], self.V[F[:, 2]]
         bary = _barycentric(C, A, B, Cc)
@@ -90,23 +113,79 @@ class PseudoNormalSDF:
         zero = bary <= tol  # corner c has ~zero weight -> point lies on the edge opposite c
         nz = zero.sum(axis=1)
         N = self.face_normals[I].copy()
-        on_edge = nz == 1
-        if on_edge.any():
-            c = np.argmax(zero[on_edge], axis=1)
-            N[on_edge] = self.edge_normals[self.emap[I[on_edge], c]]
-        at_vertex = nz >= 2
-        if at_vertex.any():
-            c = np.argmax(bary[at_vertex], axis=1)  # the corner carrying (almost) all weight
-            N[at_vertex] = self.vertex_normals[F[at_vertex, c]]
-        return N
+        on_edge = np.flatnonzero(nz == 1)
+        at_vertex = np.flatnonzero(nz >= 2)
+        eid = self.emap[I[on_edge], np.argmax(zero[on_edge], axis=1)] if len(on_edge) else np.zeros(0, np.int64)
+        vid = F[at_vertex, np.argmax(bary[at_vertex], axis=1)] if len(at_vertex) else np.zeros(0, np.int64)
+        if len(on_edge):
+            N[on_edge] = self.edge_normals[eid]
+        if len(at_vertex):
+            N[at_vertex] = self.vertex_normals[vid]  # the corner carrying (almost) all weight
+        if P is None:
+            return N
+        amb = np.zeros(len(C), dtype=bool)
+        R = P - C
+        if len(on_edge):
+            amb[on_edge] = _mixed(R[on_edge], eid, self._edge_faces, self.face_normals)
+        if len(at_vertex):
+            amb[at_vertex] = _mixed(R[at_vertex], vid, self._vert_faces, self.face_normals)
+        return N, amb
 
     def signed(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Signed distance (N,) (positive on the normal side), closest points (N, 3), pseudo-normals (N, 3)."""
+        """Signed distance (N,) (positive in free space), closest points (N, 3), sign normals (N, 3).
+
+        Sign: the pseudo-normal rule (PROX Eq. 6) where the closest point is inside a face or on
+        an edge / vertex whose incident faces agree about the side of P; elsewhere (the
+        ambiguous points of :meth:`pseudo_normals`) a visibility vote, :meth:`ray_sign`.  The
+        returned normal ``N`` always satisfies ``sign((P - C) . N) == sign(d)``: the
+        pseudo-normal, or for voted points ``sign * (P - C) / |P - C|`` (so the grid builder's
+        side test and the exact gradient stay consistent with the sign).
+        """
         P = np.ascontiguousarray(P, dtype=np.float64).reshape(-1, 3)
         d, C, I = self.closest(P)
-        N = self.pseudo_normals(C, I)
+        N, amb = self.pseudo_normals(C, I, P)
         s = np.where(np.einsum("ij,ij->i", P - C, N) < 0.0, -1.0, 1.0)
+        amb &= d > 1e-9  # on the surface the side does not matter (d = 0)
+        if amb.any():
+            a = np.flatnonzero(amb)
+            v = self.ray_sign(P[a])
+            s_new = np.where(v == 0, s[a], v)
+            s[a] = s_new
+            N[a] = s_new[:, None] * (P[a] - C[a]) / d[a, None]
         return s * d, C, N
+
+    def ray_sign(self, P: np.ndarray, directions: np.ndarray | None = None) -> np.ndarray:
+        """Visibility vote for the side of points P (N, 3): +1 free, -1 behind a surface, 0 undecided.
+
+        From each point, rays along ``directions`` (default :data:`RAY_DIRECTIONS`, 40 nearly
+        uniform unit vectors) are cast to the first triangle they hit; a front face (ray against
+        the face normal: the scan's free side faces the point) votes +1, a back face -1, a miss
+        nothing.  The sign is the majority.  Unlike ray parity this needs no closed surface (a
+        ray escaping through a scan's missing ceiling just does not vote), and unlike the
+        winding number it does not go fractional in an open room; unlike the pseudo-normal it
+        is decided by many surface patches, so one noisy fold cannot flip it.  Rays use Embree
+        (embreex, a pinned dependency) through trimesh's intersector rather than our own BVH:
+        a maintained, watertight ray-triangle test in float32 with trimesh's rescaling for
+        precision, ~1.9 M rays/s on the 2-core benchmark machine (246 k-face scan).
+        """
+        P = np.ascontiguousarray(P, dtype=np.float64).reshape(-1, 3)
+        D = RAY_DIRECTIONS if directions is None else np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+        if self._rays is None:
+            from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+            self._rays = RayMeshIntersector(trimesh.Trimesh(self.V, self.F, process=False))
+        votes = np.zeros(len(P))
+        step = max(1, RAY_CHUNK // len(D))
+        for s0 in range(0, len(P), step):
+            p = P[s0 : s0 + step]
+            O = np.repeat(p, len(D), axis=0)
+            Dr = np.tile(D, (len(p), 1))
+            hit = np.asarray(self._rays.intersects_first(O, Dr), dtype=np.int64)
+            ok = hit >= 0
+            v = np.zeros(len(O))
+            v[ok] = -np.sign(np.einsum("ij,ij->i", Dr[ok], self.face_normals[hit[ok]]))
+            votes[s0 : s0 + step] = v.reshape(len(p), len(D)).sum(axis=1)
+        return np.sign(votes)
 
 
     def query(self, p_W: np.ndarray, with_gradient: bool = False):
@@ -134,6 +213,42 @@ class PseudoNormalSDF:
         grad = N.copy()
         grad[far] = np.sign(d[far])[:, None] * (P[far] - C[far]) / r[far, None]
         return d, grad
+
+
+def _fibonacci_sphere(n: int) -> np.ndarray:
+    """n nearly uniform unit vectors (golden-angle spiral), deterministic."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    r = np.sqrt(1.0 - z * z)
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+RAY_DIRECTIONS = _fibonacci_sphere(40)  # rays per ambiguous point (see PseudoNormalSDF.ray_sign)
+RAY_CHUNK = 2_000_000  # rays per Embree call
+
+
+def _csr(keys: np.ndarray, values: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(offsets (n + 1,), values grouped by key) for integer keys in 0..n-1."""
+    order = np.argsort(keys, kind="stable")
+    offsets = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(keys, minlength=n), out=offsets[1:])
+    return offsets, np.asarray(values)[order]
+
+
+def _mixed(R: np.ndarray, ids: np.ndarray, csr: tuple[np.ndarray, np.ndarray], fn: np.ndarray) -> np.ndarray:
+    """True where the faces incident to feature ids[k] disagree about the side of R[k] = P - C."""
+    off, faces = csr
+    cnt = off[ids + 1] - off[ids]
+    row = np.repeat(np.arange(len(ids)), cnt)
+    pos = np.arange(len(row)) - np.repeat(np.cumsum(cnt) - cnt, cnt) + np.repeat(off[ids], cnt)
+    dots = np.einsum("ij,ij->i", R[row], fn[faces[pos]])
+    scale = np.linalg.norm(R, axis=1)[row] * 1e-9  # ignore faces seen exactly edge-on
+    pos_any = np.zeros(len(ids), dtype=bool)
+    neg_any = np.zeros(len(ids), dtype=bool)
+    np.logical_or.at(pos_any, row[dots > scale], True)
+    np.logical_or.at(neg_any, row[dots < -scale], True)
+    return pos_any & neg_any
 
 
 def _normalize(v: np.ndarray) -> np.ndarray:
