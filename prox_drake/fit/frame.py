@@ -537,7 +537,8 @@ class ScanCheck:
 
 def scan_check(model: BodyModel, params: BodyParams, scene, config: FitConfig, rounds: int = 0) -> ScanCheck:
     """Check every skin vertex of ``params`` against the scan's exact signed distance
-    (closest point on the mesh, PROX Eq. 6 pseudo-normal sign: ``scene.exact``)."""
+    (closest point on the mesh, PROX Eq. 6 pseudo-normal sign, ray-voted where ambiguous:
+    ``scene.exact``)."""
     t0 = time.perf_counter()
     ids = model.surface_ids
     d = scene.exact.query(model.forward(params, vertex_ids=ids).vertices)

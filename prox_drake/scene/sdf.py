@@ -279,7 +279,8 @@ class SDFGrid:
         cache: bool = True,
         tol: float | None = None,
     ) -> "SDFGrid":
-        """Build the signed distance grid of a scene mesh (PROX Eq. 6 sign rule).
+        """Build the signed distance grid of a scene mesh (PROX Eq. 6 sign rule; a ray visibility
+        vote where the pseudo-normal is ambiguous, see :mod:`prox_drake.scene.sign`).
 
         Args:
             mesh: scene mesh in W (metres); may be open, non-manifold, a triangle soup.
