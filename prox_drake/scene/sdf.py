@@ -33,7 +33,7 @@ from .mesh import mesh_hash, mesh_path, validate_mesh
 MAX_SDF_DIM = 1024
 _NPY_HEADER_SLACK = 64 * 1024  # npy header + alignment padding
 
-BUILD_VERSION = "adaptive-pseudonormal-v2"  # part of the cache key; bump when values change
+BUILD_VERSION = "adaptive-pseudonormal-rayvote-v3"  # part of the cache key; bump when values change
 
 
 class SDFGrid:
@@ -279,7 +279,8 @@ class SDFGrid:
         cache: bool = True,
         tol: float | None = None,
     ) -> "SDFGrid":
-        """Build the signed distance grid of a scene mesh (PROX Eq. 6 sign rule).
+        """Build the signed distance grid of a scene mesh (PROX Eq. 6 sign rule; a ray visibility
+        vote where the pseudo-normal is ambiguous, see :mod:`prox_drake.scene.sign`).
 
         Args:
             mesh: scene mesh in W (metres); may be open, non-manifold, a triangle soup.
