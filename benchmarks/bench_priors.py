@@ -50,7 +50,6 @@ ROWS = {
     "no front/back trial": ("rgb", {"orientation_flip_threshold": 0.0}, {}),
     "one pose-prior mode (stand)": ("rgb", {"pose_prior_modes": ("stand",)}, {}),
     "no arm-swap trial": ("rgb", {"swap_trial": False}, {}),
-    "limb depth trial on": ("rgb", {"limb_trial": True}, {}),
     "no joint stiffness (girdle, hinges)": ("rgb", {"pose_prior_stiffness": ()}, {}),
     "joint stiffness 3x": ("rgb", {"pose_prior_stiffness": _stiffness(3.0)}, {}),
     "joint stiffness 30x": ("rgb", {"pose_prior_stiffness": _stiffness(30.0)}, {}),

@@ -26,6 +26,7 @@ import enum
 import json
 import os
 import re
+import sys
 import types
 import typing
 from pathlib import Path
@@ -164,6 +165,48 @@ def unknown_key(source, where: str, key: str, valid) -> InputError:
     return InputError(source, f"unknown key '{full}' ({hint}valid: {', '.join(valid)})")
 
 
+# ----------------------------------------------------------------------------- removed options
+# (config class name, field) -> (the field's old default as JSON data, where it went).  Session 7
+# (issue #17, item 6) removed options that were off by default and measured worse; their tables
+# stay in benchmarks/RESULTS.md.
+_SESSION7 = "session 7, measured worse; its table is in benchmarks/RESULTS.md"
+REMOVED: dict[tuple[str, str], tuple[Any, str]] = {
+    ("FitConfig", "limb_trial"): (False, f"the limb depth trial: {_SESSION7}"),
+}
+_warned: set[str] = set()
+
+
+def _is_old_default(value, default) -> bool:
+    """``value`` (JSON/YAML data) equals the removed option's old default (mappings: every key
+    given has its default value)."""
+    if isinstance(default, dict):
+        return isinstance(value, dict) and all(k in default and _is_old_default(v, default[k]) for k, v in value.items())
+    if isinstance(default, list):
+        return isinstance(value, (list, tuple)) and _freeze(value) == _freeze(default)
+    if isinstance(default, float):
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and float(value) == default
+    return type(value) is type(default) and value == default
+
+
+def removed_at_default(cls_name: str, key: str, value) -> bool:
+    """Whether ``key`` of config class ``cls_name`` is a removed option given at its old default."""
+    entry = REMOVED.get((cls_name, key))
+    return entry is not None and _is_old_default(value, entry[0])
+
+
+def _removed_option(cls, source, where: str, key: str, value) -> None:
+    """A removed option's key: ignored with one warning at its old default, else InputError."""
+    default, note = REMOVED[(cls.__name__, key)]
+    full = f"{where}.{key}" if where else key
+    if not _is_old_default(value, default):
+        raise InputError(source, f"'{full}' is an option that was removed ({note}); this file sets it to "
+                                 f"{_got(value)}, which can no longer be fitted: delete the key to fit without it")
+    line = f"warning: {source or cls.__name__}: ignoring '{full}' (removed, {note}; its value is the old default)"
+    if line not in _warned:
+        _warned.add(line)
+        print(line, file=sys.stderr)
+
+
 def from_dict(cls, data, *, source=None, where: str = "", base=None):
     """A ``cls`` dataclass instance from a mapping, type-checked field by field.
 
@@ -176,8 +219,9 @@ def from_dict(cls, data, *, source=None, where: str = "", base=None):
             defaults).  Nested dataclass fields merge into ``base``'s; tuples are replaced.
 
     Raises:
-        InputError: an unknown key, a value of the wrong type, a missing required key, or a
-            value ``cls.__post_init__`` rejects; the message names the dotted key.
+        InputError: an unknown key, a value of the wrong type, a missing required key, a
+            removed option (``REMOVED``) not at its old default, or a value
+            ``cls.__post_init__`` rejects; the message names the dotted key.
     """
     label = where or cls.__name__
     if isinstance(data, cls):
@@ -188,6 +232,9 @@ def from_dict(cls, data, *, source=None, where: str = "", base=None):
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     for key in data:
         if key not in fields:
+            if (cls.__name__, key) in REMOVED:
+                _removed_option(cls, source, where, key, data[key])
+                continue
             raise unknown_key(source, where, str(key), fields)
     kwargs = {}
     for name, f in fields.items():
@@ -360,6 +407,9 @@ def claim_run_config(out, rec: str, record: dict, overwrite: bool = False, free=
         if not isinstance(old, dict):
             raise InputError(path, "unreadable run configuration next to existing results; rerun with --overwrite "
                                    "to refit, or use another --out")
+        for section, cls_name in (("fit", "FitConfig"), ("sequence", "SequenceConfig")):
+            if isinstance(old.get(section), dict):  # removed options at their old defaults: as if absent
+                old[section] = {k: v for k, v in old[section].items() if not removed_at_default(cls_name, k, v)}
         ours = new
         if "recording" not in old:  # written before run_config (fit, model, dataset): compare those
             old = {k: v for k, v in old.items() if k != "init"}

@@ -304,21 +304,3 @@ def test_fit_program_with_smplx_on_a_synthetic_dataset(model_file, tmp_path):
     assert len(review.frames[0].gt_vertices) != len(review.frames[0].vertices)
     html, stats = static_html(review, scene_faces=2000)
     assert stats.n_frames == 1 and len(html) > 1000
-
-
-def test_limb_depth_trial_runs_on_smplx_arms(model, camera):
-    """The limb trial knows SMPL-X's arm joints: mirroring an arm in depth and trying again
-    with a score that knows the truth brings the wrist back (same contract as ANNY's test)."""
-    from prox_drake.fit.limb_trial import arm_ik, arm_targets, limb_depth_trial
-
-    gt = _standing(model)
-    gt.pose[model.joint_index("L_Shoulder")] = [0.0, -0.9, 0.3]
-    gt.pose[model.joint_index("L_Elbow")] = [0.0, -0.8, 0.0]
-    kp_gt = model.forward(gt).keypoints
-    wrong, _ = arm_ik(model, gt, "L", arm_targets(kp_gt, "L", "upper arm", camera.p_WC))
-    observed = np.concatenate([camera.project(kp_gt)[0], np.ones((25, 1))], axis=1)
-    score = lambda p: float(np.sum((model.forward(p).keypoints - kp_gt) ** 2))  # noqa: E731
-    out, trials = limb_depth_trial(model, wrong, observed, camera, score)
-    w = BODY25_NAMES.index("LWrist")
-    assert trials and np.linalg.norm(model.forward(out).keypoints[w] - kp_gt[w]) < np.linalg.norm(
-        model.forward(wrong).keypoints[w] - kp_gt[w])

@@ -146,9 +146,6 @@ class FitConfig:
             the prior on the mode nearest its start (``frame.nearest_pose_mode``).
         swap_trial: when the shoulders' left/right order contradicts the hips, eyes and ears,
             also try the keypoints with the arms exchanged (``frame.arm_swap_repaired``).
-        limb_trial: after the orientation trial, try each arm's depth-mirrored alternatives
-            and keep the one the next stage's cost prefers (``fit/limb_trial.py``).  Off by
-            default: measured worse on the priors benchmark (benchmarks/RESULTS.md).
         depth_candidates: scene modes: how many depths along the camera ray
             (``frame.scene_depth_search``, best rigid scores at least 5 % apart) get a short
             solve of the scene stage (``depth_trial_iterations`` Gauss-Newton iterations); the
@@ -210,7 +207,6 @@ class FitConfig:
     seated_gate: float = 0.6
     pose_prior_modes: tuple[str, ...] = ("stand", "sit")
     swap_trial: bool = True
-    limb_trial: bool = False
     depth_candidates: int = 1
     init_depth: str = "sides"
     depth_trial_iterations: int = 8

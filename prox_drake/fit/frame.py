@@ -22,15 +22,14 @@ from prox_drake.errors import NoPersonError
 from prox_drake.fit import terms as T
 from prox_drake.fit.config import FitConfig, Stage
 from prox_drake.fit.gn import MERIT_WEIGHT, solve_gauss_newton
-from prox_drake.fit.blocks import frame_blocks
-from prox_drake.fit.lbfgs import solve_lbfgs, total_cost
-from prox_drake.fit.limb_trial import ARM_CHAIN, limb_depth_trial
+from prox_drake.fit.lbfgs import solve_lbfgs
 from prox_drake.fit.priors import AnatomicalPosePrior, AnnyShapePrior
 from prox_drake.fit.program import SolveReport, build_program, solve
 from prox_drake.fit.state import FitState
 from prox_drake.rotations import log, rodrigues
 
 _IDX = {n: i for i, n in enumerate(BODY25_NAMES)}
+ARM_CHAIN = ("Shoulder", "Elbow", "Wrist")  # BODY_25 keypoints of an arm, without the side letter
 
 
 @dataclass
@@ -74,7 +73,6 @@ class FrameFit:
     time: float = 0.0
     success: bool = False
     orientation: str = "front"
-    limb_trials: list = field(default_factory=list)
     exact: "ScanCheck | None" = None
 
     @property
@@ -90,8 +88,6 @@ class FrameFit:
             "success": self.success, "time": self.time, "iterations": self.iterations,
             "orientation": self.orientation, "max_violation": self.max_violation,
             "exact_max_penetration": None if self.exact is None else self.exact.depth,
-            "limb_trials": [f"{t.side} {t.flip}: {t.cost:.1f} vs {t.base_cost:.1f}{' (kept)' if t.kept else ''}"
-                            for t in self.limb_trials],
             "stages": [{"stage": n, "solver": r.solver, "status": r.status, "success": r.success,
                         "iterations": r.iterations, "time": r.time, "cost_terms": r.cost_terms,
                         "max_violation": r.max_violation, "violated": r.violated} for n, r in self.stages],
@@ -706,12 +702,6 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
             best = (total, label, p, reports, depth, upright, cand_data)
     _, label, params, reports, depth, upright, data = best
     ctx["depth"], ctx["upright"] = depth, upright
-    trials = []
-    if config.limb_trial and init is None and len(reports) < len(stages):
-        # The arms' depth sides, chosen by the next stage's own cost (fit/limb_trial.py).
-        nxt = stages[len(reports)]
-        params, trials = limb_depth_trial(model, params, np.asarray(data.keypoints, float), data.camera,
-                                          lambda p: _stage_cost(model, p, nxt, data, config, ctx))
     for stage in stages[len(reports):]:
         if stage.scene and config.uses_scene and data.scene is not None and config.penetration != "off":
             candidates = scene_depth_search(model, params, data, config, ctx, k=config.depth_candidates)
@@ -760,7 +750,7 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
         if feasible:
             params = pol_params
             solved = reports
-    fit = FrameFit(params=params, stages=reports, orientation=label, limb_trials=trials)
+    fit = FrameFit(params=params, stages=reports, orientation=label)
     fit.time = time.perf_counter() - t_start
     final = solved[-1][1]
     # A polish that stopped at its iteration limit still leaves a feasible, improved point.
@@ -778,14 +768,6 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
 
 
 POLISH_SOLVERS = {"gn+snopt": "snopt", "gn+ipopt": "ipopt"}
-
-
-def _stage_cost(model, params, stage: Stage, data: FrameData, config: FitConfig, ctx: dict) -> float:
-    """The total cost of ``stage``'s terms at ``params`` (no solve; scene rows not needed)."""
-    layout = _stage_layout(model, stage)
-    state = FitState(model, layout, params)
-    costs, _, _ = _stage_terms(model, state, layout, replace(stage, scene=False), data, config, ctx)
-    return total_cost(frame_blocks(state, costs, [], [])[0], layout.pack(params))[0]
 
 
 def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, ctx: dict, max_rounds: int = 5,

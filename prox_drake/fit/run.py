@@ -242,7 +242,7 @@ def to_result(model: BodyModel, fit: FrameFit, camera=None) -> FrameResult:
         # bindings by name, and the per-iteration total cost and largest violation (4 significant
         # digits; Gauss-Newton only) (JSON, since result metadata holds scalars and strings only).
         metadata={"success": bool(fit.success), "max_violation": float(fit.max_violation),
-                  "orientation": fit.orientation, "limb_trials": "; ".join(summary["limb_trials"]),
+                  "orientation": fit.orientation,
                   "solver": fit.stages[-1][1].solver if fit.stages else "",
                   "stages_json": json.dumps([dict(s, history=r.compact_history()) for s, (_, r)
                                              in zip(summary["stages"], fit.stages)], default=float),
