@@ -103,7 +103,7 @@ def run(args) -> int:
 
     def logged_search(model_, params, data_, config_, ctx, *a, **k):
         out = depth_search(model_, params, data_, config_, ctx, *a, **k)
-        log.setdefault("search", []).append((params.copy(), [c.copy() for c in out]))
+        log.setdefault("search", []).append((params.copy(), out.copy()))
         # The search's score terms (as in frame.scene_depth_search) along the ray, per scale.
         sdf, cam = data_.scene.sdf, data_.camera.p_WC
         root = params.translation + model_.root_offset(params)
@@ -222,7 +222,7 @@ def run(args) -> int:
         rec_["stages"] = chain
         # (d) the scene depth search.
         for before, after in log.get("search", []):
-            vb, va = model.forward(before), model.forward(after[0])
+            vb, va = model.forward(before), model.forward(after)
             rec_["search"] = {"depth_before": float(axis @ (vb.keypoints[torso].mean(0) - p_WC)),
                               "depth_after": float(axis @ (va.keypoints[torso].mean(0) - p_WC)),
                               "v2v_before": v2v(vb.vertices, V_gt), "v2v_after": v2v(va.vertices, V_gt),

@@ -55,7 +55,6 @@ ROWS = {
     "joint stiffness 30x": ("rgb", {"pose_prior_stiffness": _stiffness(30.0)}, {}),
     "start depth from the least foreshortened edge": ("rgb", {"init_depth": "least_foreshortened"}, {}),
     "defaults (prox)": ("prox", {}, {}),
-    "3 depth candidates (prox)": ("prox", {"depth_candidates": 3}, {}),
     "population shape prior (prox)": ("prox", {"shape_prior": "population"}, {}),
     "pose prior x2 in the last two stages": ("rgb", {}, {"by_stage": {"body fine": {"pose_prior": 100.0},
                                                                         "scene": {"pose_prior": 60.0}}}),

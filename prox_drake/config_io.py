@@ -172,6 +172,8 @@ def unknown_key(source, where: str, key: str, valid) -> InputError:
 _SESSION7 = "session 7, measured worse; its table is in benchmarks/RESULTS.md"
 REMOVED: dict[tuple[str, str], tuple[Any, str]] = {
     ("FitConfig", "limb_trial"): (False, f"the limb depth trial: {_SESSION7}"),
+    ("FitConfig", "depth_candidates"): (1, f"the scene depth trial: {_SESSION7}"),
+    ("FitConfig", "depth_trial_iterations"): (8, f"the scene depth trial: {_SESSION7}"),
 }
 _warned: set[str] = set()
 

@@ -197,10 +197,9 @@ def test_seated_body_is_fitted_seated_from_the_rest_pose(model, scene, camera):
         assert abs(fit.params.pose[j, 0] - gt.pose[j, 0]) < 0.08  # an L2 prior about standing pulls 0.17 rad
 
 
-def test_scene_depth_search_returns_the_seat_depth_first(model, scene, camera):
+def test_scene_depth_search_returns_the_seat_depth(model, scene, camera):
     """A seated body slid along the camera ray (same image, wrong depth): the scene's best
-    depth is the seat's (within one 2.5 % step of the scale grid), and ``k`` candidates come
-    back distinct and best first."""
+    depth is the seat's (within one 2.5 % step of the scale grid)."""
     from prox_drake.fit.frame import scene_context, scene_depth_search
 
     gt = _seated(model, scene)
@@ -209,21 +208,6 @@ def test_scene_depth_search_returns_the_seat_depth_first(model, scene, camera):
     root = gt.translation + model.root_offset(gt)
     moved = gt.copy()
     moved.translation = gt.translation + 0.15 * (root - camera.p_WC)
-    found = scene_depth_search(model, moved, FrameData(np.zeros((25, 3)), camera, scene=scene), config, ctx, k=3)
-    assert len(found) == 3
-    scales = [1.0 + (p.translation - gt.translation) @ (root - camera.p_WC) / np.sum((root - camera.p_WC) ** 2)
-              for p in found]
-    assert abs(scales[0] - 1.0) < 0.03
-    assert min(abs(a - b) for i, a in enumerate(scales) for b in scales[i + 1:]) >= 0.05 * 1.15 - 1e-9
-
-
-def test_depth_trial_keeps_a_feasible_candidate(model, scene, camera):
-    """With ``depth_candidates`` > 1 the scene stage is preceded by a named depth trial and
-    the fit still ends outside the furniture."""
-    gt = _seated(model, scene)
-    config = FitConfig(mode="prox", depth_candidates=2)
-    fit = fit_frame(model, FrameData(_observe(model, gt, camera, noise=2.0), camera, scene=scene), config)
-    names = [name for name, _ in fit.stages]
-    assert "scene depth trial" in names and "kept" in dict(fit.stages)["scene depth trial"].status
-    d = scene.sdf.query(model.forward(fit.params).vertices)
-    assert d.min() > -config.penetration_tolerance - 2e-3
+    found = scene_depth_search(model, moved, FrameData(np.zeros((25, 3)), camera, scene=scene), config, ctx)
+    scale = 1.0 + (found.translation - gt.translation) @ (root - camera.p_WC) / np.sum((root - camera.p_WC) ** 2)
+    assert abs(scale - 1.0) < 0.03

@@ -146,11 +146,6 @@ class FitConfig:
             the prior on the mode nearest its start (``frame.nearest_pose_mode``).
         swap_trial: when the shoulders' left/right order contradicts the hips, eyes and ears,
             also try the keypoints with the arms exchanged (``frame.arm_swap_repaired``).
-        depth_candidates: scene modes: how many depths along the camera ray
-            (``frame.scene_depth_search``, best rigid scores at least 5 % apart) get a short
-            solve of the scene stage (``depth_trial_iterations`` Gauss-Newton iterations); the
-            cheapest goes on.  1 (default): the best rigid score alone; 3 measured far worse
-            (the cost prefers depths where more contact vertices touch something).
         init_depth: the start's camera depth from the 2D torso: "sides" (default, PROX's
             mean of the two shoulder-hip edges) or "least_foreshortened" (the smallest
             similar-triangles estimate over the four torso edges: a better start depth, mean
@@ -207,9 +202,7 @@ class FitConfig:
     seated_gate: float = 0.6
     pose_prior_modes: tuple[str, ...] = ("stand", "sit")
     swap_trial: bool = True
-    depth_candidates: int = 1
     init_depth: str = "sides"
-    depth_trial_iterations: int = 8
     scene_box: bool = True
     pose_prior_stiffness: tuple[tuple[str, str, float], ...] = STIFF_JOINTS
     contact_average: str = "valid"

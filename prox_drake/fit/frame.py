@@ -21,7 +21,7 @@ from prox_drake.camera import Camera
 from prox_drake.errors import NoPersonError
 from prox_drake.fit import terms as T
 from prox_drake.fit.config import FitConfig, Stage
-from prox_drake.fit.gn import MERIT_WEIGHT, solve_gauss_newton
+from prox_drake.fit.gn import solve_gauss_newton
 from prox_drake.fit.lbfgs import solve_lbfgs
 from prox_drake.fit.priors import AnatomicalPosePrior, AnnyShapePrior
 from prox_drake.fit.program import SolveReport, build_program, solve
@@ -443,15 +443,14 @@ def _max_penetration(model, params, sdf, ids) -> float:
 
 
 def scene_depth_search(model, params, data: FrameData, config: FitConfig, ctx: dict,
-                       scales=np.linspace(0.75, 1.3, 23), k: int = 1, min_gap: float = 0.05) -> list[BodyParams]:
-    """Slide the body along the camera ray through its root to the depths the scene supports.
+                       scales=np.linspace(0.75, 1.3, 23)) -> BodyParams:
+    """Slide the body along the camera ray through its root to the depth the scene supports.
 
     A single view fixes the body's image, not its depth; the scene tells which depths are
     possible.  For each candidate depth (a scale of the camera-to-root distance, so the image
     barely changes) we score ``100 * penetration + contact distance`` (summed penetration of the
     non-penetration candidates, mean clipped distance of the contact vertices to the scene)
-    and return the ``k`` best scales at least ``min_gap`` apart, best first, preferring the
-    current depth on ties.
+    and return the body at the best scale, preferring the current depth on ties.
     """
     sdf = data.scene.sdf
     cam = data.camera.p_WC
@@ -465,17 +464,9 @@ def scene_depth_search(model, params, data: FrameData, config: FitConfig, ctx: d
         pen = np.maximum(-sdf.query(v_pen + shift) - config.penetration_tolerance, 0.0).sum()
         contact = np.minimum(np.abs(sdf.query(v_con + shift)), 0.3).mean() if config.contact else 0.0
         scored.append((100.0 * pen + contact + 0.02 * abs(s - 1.0), len(scored), s))  # small preference for the image's depth
-    chosen = []
-    for _, _, s in sorted(scored):
-        if all(abs(s - c) >= min_gap for c in chosen):
-            chosen.append(s)
-        if len(chosen) == k:
-            break
-    out = []
-    for s in chosen:
-        p = params.copy()
-        p.translation = params.translation + (s - 1.0) * (root - cam)
-        out.append(p)
+    s = min(scored)[2]
+    out = params.copy()
+    out.translation = params.translation + (s - 1.0) * (root - cam)
     return out
 
 
@@ -704,26 +695,12 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
     ctx["depth"], ctx["upright"] = depth, upright
     for stage in stages[len(reports):]:
         if stage.scene and config.uses_scene and data.scene is not None and config.penetration != "off":
-            candidates = scene_depth_search(model, params, data, config, ctx, k=config.depth_candidates)
-            if len(candidates) > 1:
-                # Depth trial: a short solve of this stage from each candidate depth; the
-                # cheapest by Gauss-Newton's merit (cost + price of any remaining violation) goes on.
-                short = replace(stage, name=f"{stage.name} depth trial", gn_iterations=config.depth_trial_iterations,
-                                max_iterations=config.depth_trial_iterations)
-                tried = []
-                for i, cand in enumerate(candidates):
-                    p, rep = _run_stage(model, cand, short, data, config, ctx, max_rounds=1, exact_rounds=0)
-                    tried.append((sum(rep.cost_terms.values()) + MERIT_WEIGHT * rep.max_violation, i, p, rep))
-                _, i, params, rep = min(tried, key=lambda t: t[:2])
-                rep.status = f"{rep.status}; depth candidate {i + 1} of {len(candidates)} kept"
-                reports.append((short.name, rep))
-            else:
-                params = candidates[0]
-                if _max_penetration(model, params, data.scene.sdf, ctx["pen_candidates"]) > config.penetration_tolerance:
-                    restore = Stage("scene entry", free_body=False, free_shape=False, scene=True, pose_prior=0.0,
-                                    contact_weight=0.0, max_iterations=100, gn_iterations=30)
-                    params, rep = _run_stage(model, params, restore, data, config, ctx, exact_rounds=0)
-                    reports.append((restore.name, rep))
+            params = scene_depth_search(model, params, data, config, ctx)
+            if _max_penetration(model, params, data.scene.sdf, ctx["pen_candidates"]) > config.penetration_tolerance:
+                restore = Stage("scene entry", free_body=False, free_shape=False, scene=True, pose_prior=0.0,
+                                contact_weight=0.0, max_iterations=100, gn_iterations=30)
+                params, rep = _run_stage(model, params, restore, data, config, ctx, exact_rounds=0)
+                reports.append((restore.name, rep))
         params, rep = _run_stage(model, params, stage, data, config, ctx)
         reports.append((stage.name, rep))
     solved = list(reports)

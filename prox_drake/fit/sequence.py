@@ -756,7 +756,7 @@ def mode_seed(model: BodyModel, frames: list[FrameData | None], seed: list[BodyP
         if ctx is not None:
             data = frames[t] if frames[t] is not None else _placeholder(frames)
             data = data if data.scene is not None else replace(data, scene=scene)
-            q = scene_depth_search(model, q, data, fc, ctx)[0]
+            q = scene_depth_search(model, q, data, fc, ctx)
         out.append(q)
     return smooth_params(out, cfg.init_sigma, fixed=set(fixed), times=_times(len(out), cfg.fps, times))
 
