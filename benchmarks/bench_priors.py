@@ -42,9 +42,7 @@ def _stiffness(scale: float) -> tuple:
 ROWS = {
     "defaults (rgb)": ("rgb", {}, {}),
     "pose prior off": ("rgb", {}, {"pose_prior": 0.0}),
-    "anatomical pose prior": ("rgb", {"pose_prior": "anatomical"}, {}),
     "shape prior off": ("rgb", {}, {"shape_prior": 0.0}),
-    "population shape prior": ("rgb", {"shape_prior": "population"}, {}),
     "upright prior off": ("rgb", {}, {"upright_prior": 0.0}),
     "no seated start": ("rgb", {"start_poses": ("stand",)}, {}),
     "no front/back trial": ("rgb", {"orientation_flip_threshold": 0.0}, {}),
@@ -55,7 +53,6 @@ ROWS = {
     "joint stiffness 30x": ("rgb", {"pose_prior_stiffness": _stiffness(30.0)}, {}),
     "start depth from the least foreshortened edge": ("rgb", {"init_depth": "least_foreshortened"}, {}),
     "defaults (prox)": ("prox", {}, {}),
-    "population shape prior (prox)": ("prox", {"shape_prior": "population"}, {}),
     "pose prior x2 in the last two stages": ("rgb", {}, {"by_stage": {"body fine": {"pose_prior": 100.0},
                                                                         "scene": {"pose_prior": 60.0}}}),
     "pose prior x2 in the last two stages (prox)": ("prox", {}, {"by_stage": {"body fine": {"pose_prior": 100.0},

@@ -132,19 +132,6 @@ fit:
   depth_rho: 0.2  # E_D GMoF scale (m; PROX rho_s2m)
   depth_points: 1000  # subsample of depth points
   min_depth: 0.5  # the root stays at least this far in front of the camera (m)
-  pose_prior: 'l2'  # 'l2' (PROX without VPoser) or 'anatomical'
-  pose_prior_config:  # sub-weights of the anatomical pose prior
-    deviation: 1.0  # weight of the per-joint deviation rows
-    function_scale: [1.0, 1.0, 1.0]  # factors per function: flexion, twist, ab/adduction
-    chain: 1.0  # weight of the spine / neck chain rows
-    symmetry: 0.0  # weight of the left/right mirror rows (0: off)
-    neutral: 'relaxed'  # 'relaxed' (arms hanging) or 'rest'
-    relaxed_arm_angle: 0.24434609527920614  # upper-arm angle from the vertical in the relaxed neutral (rad; 14 deg)
-    fallback_range: 1.5707963267948966  # range of motion of a joint without a known range (rad; pi/2)
-    reference_range: null  # rho_ref (rad), or null: normalised over the body joints
-  shape_prior: 'gaussian'  # 'gaussian' or 'population' (ANNY age-conditioned)
-  stature: null  # known standing height (m), or null
-  gender: null  # ANNY gender (0 male .. 1 female), or null
   start_poses: ['stand', 'sit']  # start-pose candidates of the initialisation
   seated_gate: 0.6  # the seated start is tried below this hip-to-knee / torso image height ratio
   pose_prior_modes: ['stand', 'sit']  # modes of the L2 pose prior (each stage centres on the nearest)

@@ -174,6 +174,14 @@ REMOVED: dict[tuple[str, str], tuple[Any, str]] = {
     ("FitConfig", "limb_trial"): (False, f"the limb depth trial: {_SESSION7}"),
     ("FitConfig", "depth_candidates"): (1, f"the scene depth trial: {_SESSION7}"),
     ("FitConfig", "depth_trial_iterations"): (8, f"the scene depth trial: {_SESSION7}"),
+    ("FitConfig", "pose_prior"): ("l2", f"the anatomical pose prior (only the L2 prior is left): {_SESSION7}"),
+    ("FitConfig", "pose_prior_config"): (
+        {"deviation": 1.0, "function_scale": [1.0, 1.0, 1.0], "chain": 1.0, "symmetry": 0.0, "neutral": "relaxed",
+         "relaxed_arm_angle": 0.24434609527920614, "fallback_range": 1.5707963267948966, "reference_range": None},
+        f"the anatomical pose prior's sub-weights: {_SESSION7}"),
+    ("FitConfig", "shape_prior"): ("gaussian", f"the population shape prior (only the Gaussian is left): {_SESSION7}"),
+    ("FitConfig", "stature"): (None, f"the population shape prior's known stature: {_SESSION7}"),
+    ("FitConfig", "gender"): (None, f"the population shape prior's known gender: {_SESSION7}"),
 }
 _warned: set[str] = set()
 

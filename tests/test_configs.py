@@ -19,16 +19,15 @@ import yaml
 from prox_drake.config_io import claim_run_config, from_dict, load_file, run_config, to_data
 from prox_drake.errors import InputError
 from prox_drake.fit.config import FitConfig, SolverConfig, Stage
-from prox_drake.fit.priors import PosePriorConfig
 from prox_drake.fit.sequence import SequenceConfig
 
 REPO = Path(__file__).resolve().parent.parent
 PROGRAMS = ["fit.py", "fit_batch.py", "evaluate.py", "make_synthetic.py", "make_sdf.py", "view.py", "demo.py"]
 
 # A valid value other than the default, for string fields whose values are checked.
-ALTERNATIVES = {"mode": "proxd", "penetration": "penalty", "self_penetration": "constraint", "pose_prior": "anatomical",
-                "shape_prior": "population", "init_depth": "least_foreshortened", "contact_average": "all",
-                "neutral": "rest", "keypoints": "torso", "name": "ipopt", "track_candidates": ("backward",)}
+ALTERNATIVES = {"mode": "proxd", "penetration": "penalty", "self_penetration": "constraint",
+                "init_depth": "least_foreshortened", "contact_average": "all", "keypoints": "torso", "name": "ipopt",
+                "track_candidates": ("backward",)}
 
 
 def _changed(tp, value, name):
@@ -75,7 +74,7 @@ def _json_round_trip(cls, config):
     return from_dict(cls, json.loads(json.dumps(to_data(config))))
 
 
-@pytest.mark.parametrize("cls", [FitConfig, SequenceConfig, SolverConfig, PosePriorConfig])
+@pytest.mark.parametrize("cls", [FitConfig, SequenceConfig, SolverConfig])
 def test_every_field_round_trips_through_json_and_yaml(cls, tmp_path):
     base = cls()
     assert from_dict(cls, to_data(base)) == base and _json_round_trip(cls, base) == base
@@ -95,7 +94,8 @@ def test_stage_fields_round_trip_and_nested_configs():
     for name, stage in _variants(Stage, Stage("s")):
         config = FitConfig(stages=(stage, Stage("t")))
         assert _json_round_trip(FitConfig, config) == config, name
-    seq = SequenceConfig(frame=FitConfig(mode="rgb", solver=SolverConfig("lbfgs"), stature=1.7), window=7, pinned=2)
+    seq = SequenceConfig(frame=FitConfig(mode="rgb", solver=SolverConfig("lbfgs")), window=7, pinned=2,
+                         contact_max_distance=None)
     assert _json_round_trip(SequenceConfig, seq) == seq
     # ``base``: the keys given change only those fields, nested dataclasses merge.
     merged = from_dict(FitConfig, {"solver": {"polish_iterations": 3}}, base=FitConfig(solver=SolverConfig("ipopt")))
@@ -113,11 +113,10 @@ def test_stage_fields_round_trip_and_nested_configs():
     ({"ignored_keypoints": ["Neck", 3]}, "fit.ignored_keypoints[1]: expected str, got int 3"),
     ({"stages": [{"pose_prior": 1.0}]}, "missing key 'fit.stages[0].name'"),
     ({"stages": [{"name": "a", "gn_iterations": "many"}]}, "fit.stages[0].gn_iterations: expected int"),
-    ({"pose_prior_config": {"function_scale": [1, 2]}}, "fit.pose_prior_config.function_scale: expected a list of 3"),
+    ({"pose_prior_stiffness": [["L_Knee", "yz"]]}, "fit.pose_prior_stiffness[0]: expected a list of 3"),
     ({"self_penetration": False}, "fit.self_penetration: expected str, got bool False (YAML reads off"),
     ({"mode": "rbg"}, "fit: mode must be one of"),
     ({"solver": {"name": "newton"}}, "fit.solver: solver must be one of"),
-    ({"stature": [1.7]}, "fit.stature: expected float"),
     ("prox", "fit: expected a mapping (FitConfig), got str 'prox'"),
 ])
 def test_a_wrong_key_or_type_is_one_error_naming_it(data, message):
@@ -128,8 +127,9 @@ def test_a_wrong_key_or_type_is_one_error_naming_it(data, message):
 
 
 def test_ints_are_accepted_as_floats_but_not_the_reverse():
-    config = from_dict(FitConfig, {"contact_angle": 40, "stature": 2})
-    assert config.contact_angle == 40.0 and isinstance(config.contact_angle, float) and config.stature == 2.0
+    config = from_dict(FitConfig, {"contact_angle": 40})
+    assert config.contact_angle == 40.0 and isinstance(config.contact_angle, float)
+    assert from_dict(SequenceConfig, {"contact_max_distance": 1}).contact_max_distance == 1.0  # float | None
     with pytest.raises(InputError, match="window: expected int"):
         from_dict(SequenceConfig, {"window": 30.0})
 

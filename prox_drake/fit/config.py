@@ -9,8 +9,6 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
 
-from prox_drake.fit.priors import PosePriorConfig
-
 MODES = ("rgb", "prox", "smplifyd", "proxd")
 # (joint, local axes, factor) of FitConfig.pose_prior_stiffness: ANNY, then SMPL-X names.
 STIFF_JOINTS = tuple(
@@ -127,15 +125,6 @@ class FitConfig:
         orientation_flip_threshold: shoulder distance (pixels) below which the 180 deg trial runs.
         depth_rho: E_D GMoF scale (metres); depth_points: subsample of depth points.
         min_depth: the root stays at least this far in front of the camera (metres).
-        pose_prior: "l2" (default: L2 on every pose component, as PROX without VPoser) or
-            "anatomical" (``priors.AnatomicalPosePrior``: range-of-motion-scaled deviation from
-            a relaxed neutral, spine/neck chain coupling); the stage's ``pose_prior`` weight
-            scales either.  pose_prior_config: the anatomical prior's sub-weights.  The
-            default is the measured better one (benchmarks/RESULTS.md, priors table).
-        shape_prior: "gaussian" (default: N(default shape, 0.15^2) per value) or "population"
-            (ANNY: ``priors.AnnyShapePrior``, the wheel's age-conditioned phenotype
-            calibration); SMPL-X always uses the Gaussian (betas are unit-variance: std 1).
-        stature, gender: known standing height (m) / ANNY gender (0 male .. 1 female), or None.
         start_poses: start-pose candidates (``body.start_poses``) tried by the initialisation;
             "sit" only when the 2D thighs look seated (see ``seated_gate``).
         seated_gate: the seated start is tried when the hip-to-knee image height is below this
@@ -193,11 +182,6 @@ class FitConfig:
     depth_rho: float = 0.2
     depth_points: int = 1000
     min_depth: float = 0.5
-    pose_prior: str = "l2"
-    pose_prior_config: PosePriorConfig = field(default_factory=PosePriorConfig)
-    shape_prior: str = "gaussian"
-    stature: float | None = None
-    gender: float | None = None
     start_poses: tuple[str, ...] = ("stand", "sit")
     seated_gate: float = 0.6
     pose_prior_modes: tuple[str, ...] = ("stand", "sit")
@@ -216,16 +200,12 @@ class FitConfig:
         for name in ("penetration", "self_penetration"):
             if getattr(self, name) not in ("constraint", "penalty", "off"):
                 raise ValueError(f"{name} must be 'constraint', 'penalty' or 'off'")
-        if self.pose_prior not in ("anatomical", "l2"):
-            raise ValueError(f"pose_prior must be 'anatomical' or 'l2', got {self.pose_prior!r}")
         if self.init_depth not in ("least_foreshortened", "sides"):
             raise ValueError(f"init_depth must be 'least_foreshortened' or 'sides', got {self.init_depth!r}")
         if self.contact_average not in ("valid", "all"):
             raise ValueError(f"contact_average must be 'valid' or 'all', got {self.contact_average!r}")
         if not (self.exact_limit >= 0.0):
             raise ValueError(f"exact_limit must be >= 0 metres, got {self.exact_limit!r}")
-        if self.shape_prior not in ("population", "gaussian"):
-            raise ValueError(f"shape_prior must be 'population' or 'gaussian', got {self.shape_prior!r}")
 
     @property
     def uses_scene(self) -> bool:

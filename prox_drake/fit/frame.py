@@ -23,7 +23,6 @@ from prox_drake.fit import terms as T
 from prox_drake.fit.config import FitConfig, Stage
 from prox_drake.fit.gn import solve_gauss_newton
 from prox_drake.fit.lbfgs import solve_lbfgs
-from prox_drake.fit.priors import AnatomicalPosePrior, AnnyShapePrior
 from prox_drake.fit.program import SolveReport, build_program, solve
 from prox_drake.fit.state import FitState
 from prox_drake.rotations import log, rodrigues
@@ -352,22 +351,15 @@ def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: Fi
                                             weight=stage.data_weight, points=model.landmark_points(names),
                                             name="E_J landmarks"))
     if stage.free_body and stage.pose_prior > 0:
-        if config.pose_prior == "anatomical":
-            costs.append(AnatomicalPosePrior(layout, config=config.pose_prior_config, weight=stage.pose_prior))
-        else:
-            mean = layout.pack(replace_pose(state.base, nearest_pose_mode(model, state.base.pose, config)))
-            costs.append(T.PosePrior(layout, axis_weights=T.pose_axis_weights(layout, config.pose_prior_stiffness),
-                                     mean=mean[layout.variables_of("pose.")], weight=stage.pose_prior))
+        mean = layout.pack(replace_pose(state.base, nearest_pose_mode(model, state.base.pose, config)))
+        costs.append(T.PosePrior(layout, axis_weights=T.pose_axis_weights(layout, config.pose_prior_stiffness),
+                                 mean=mean[layout.variables_of("pose.")], weight=stage.pose_prior))
     if layout.spec.free_global_rotation and stage.upright_prior > 0 and ctx.get("upright", True):
         costs.append(T.UprightPrior(layout, model.body_up, _world_up(data.camera), weight=stage.upright_prior))
     if stage.free_shape and stage.shape_prior > 0:
-        if model.name == "anny" and config.shape_prior == "population":
-            costs.append(AnnyShapePrior(layout, stature=config.stature, gender=config.gender,
-                                        base_shape=state.base.shape, weight=stage.shape_prior))
-        else:  # ANNY's values live in [0, 1] (std 0.15); SMPL-X betas are unit-variance
-            std = 0.15 if model.name == "anny" else 1.0
-            costs.append(T.ShapePrior(layout, mean=model.default_shape, std=np.full(model.n_shape, std),
-                                      weight=stage.shape_prior))
+        std = 0.15 if model.name == "anny" else 1.0  # ANNY's values live in [0, 1]; SMPL-X betas are unit-variance
+        costs.append(T.ShapePrior(layout, mean=model.default_shape, std=np.full(model.n_shape, std),
+                                  weight=stage.shape_prior))
     spheres = getattr(model, "spheres", None)
     if stage.free_body and stage.self_contact and config.self_penetration != "off" and spheres is not None:
         pairs = T.screened_sphere_pairs(spheres, state.at(layout.pack(state.base)).joints()[0])
