@@ -51,7 +51,6 @@ ROWS = {
     "no joint stiffness (girdle, hinges)": ("rgb", {"pose_prior_stiffness": ()}, {}),
     "joint stiffness 3x": ("rgb", {"pose_prior_stiffness": _stiffness(3.0)}, {}),
     "joint stiffness 30x": ("rgb", {"pose_prior_stiffness": _stiffness(30.0)}, {}),
-    "start depth from the least foreshortened edge": ("rgb", {"init_depth": "least_foreshortened"}, {}),
     "defaults (prox)": ("prox", {}, {}),
     "pose prior x2 in the last two stages": ("rgb", {}, {"by_stage": {"body fine": {"pose_prior": 100.0},
                                                                         "scene": {"pose_prior": 60.0}}}),

@@ -109,7 +109,6 @@ fit:
   seated_gate: 0.6  # the seated start is tried below this hip-to-knee / torso image height ratio
   pose_prior_modes: ['stand', 'sit']  # modes of the L2 pose prior (each stage centres on the nearest)
   swap_trial: true  # also try the arms exchanged when left/right look contradictory
-  init_depth: 'sides'  # start depth from the torso: 'sides' (PROX) or 'least_foreshortened'
   scene_box: true  # keep the root inside the scene's bounding box
   pose_prior_stiffness:  # [joint, local axes, factor] on the L2 pose prior (ANNY and SMPL-X names)
     - ['clavicle.L', 'xyz', 10.0]

@@ -182,6 +182,8 @@ REMOVED: dict[tuple[str, str], tuple[Any, str]] = {
     ("FitConfig", "shape_prior"): ("gaussian", f"the population shape prior (only the Gaussian is left): {_SESSION7}"),
     ("FitConfig", "stature"): (None, f"the population shape prior's known stature: {_SESSION7}"),
     ("FitConfig", "gender"): (None, f"the population shape prior's known gender: {_SESSION7}"),
+    ("FitConfig", "init_depth"): ("sides", f"the least foreshortened start depth (PROX's 'sides' rule is left): "
+                                           f"{_SESSION7}"),
 }
 _warned: set[str] = set()
 

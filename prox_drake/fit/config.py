@@ -135,10 +135,6 @@ class FitConfig:
             the prior on the mode nearest its start (``frame.nearest_pose_mode``).
         swap_trial: when the shoulders' left/right order contradicts the hips, eyes and ears,
             also try the keypoints with the arms exchanged (``frame.arm_swap_repaired``).
-        init_depth: the start's camera depth from the 2D torso: "sides" (default, PROX's
-            mean of the two shoulder-hip edges) or "least_foreshortened" (the smallest
-            similar-triangles estimate over the four torso edges: a better start depth, mean
-            error 0.23 vs 0.61 m, yet worse final fits on the priors benchmark).
         scene_box: keep the root inside the scene mesh's bounding box (a linear constraint).
         pose_prior_stiffness: factors on the L2 pose prior's per-component weight, as
             ``(joint, local axes, factor)``; joints the model lacks are ignored (ANNY and SMPL-X
@@ -186,7 +182,6 @@ class FitConfig:
     seated_gate: float = 0.6
     pose_prior_modes: tuple[str, ...] = ("stand", "sit")
     swap_trial: bool = True
-    init_depth: str = "sides"
     scene_box: bool = True
     pose_prior_stiffness: tuple[tuple[str, str, float], ...] = STIFF_JOINTS
     contact_average: str = "valid"
@@ -200,8 +195,6 @@ class FitConfig:
         for name in ("penetration", "self_penetration"):
             if getattr(self, name) not in ("constraint", "penalty", "off"):
                 raise ValueError(f"{name} must be 'constraint', 'penalty' or 'off'")
-        if self.init_depth not in ("least_foreshortened", "sides"):
-            raise ValueError(f"init_depth must be 'least_foreshortened' or 'sides', got {self.init_depth!r}")
         if self.contact_average not in ("valid", "all"):
             raise ValueError(f"contact_average must be 'valid' or 'all', got {self.contact_average!r}")
         if not (self.exact_limit >= 0.0):

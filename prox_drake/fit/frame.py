@@ -169,8 +169,8 @@ def _world_up(camera: Camera) -> np.ndarray:
 def initial_params(model: BodyModel, data: FrameData, config: FitConfig) -> list[tuple[str, BodyParams, float]]:
     """Candidate starts: (label, params, camera depth of the root).
 
-    Depth by similar triangles on the torso edges (``config.init_depth``), or the depth
-    points' median when given; the body stands upright facing the camera (or away, by the
+    Depth by similar triangles on the torso's two shoulder-hip edges (PROX's rule), or the
+    depth points' median when given; the body stands upright facing the camera (or away, by the
     majority of the 2D left/right cues, ``facing_votes``); a second, 180 deg turned candidate
     when the shoulders are closer than the threshold (side view, as PROX does) or the cues
     disagree.
@@ -183,20 +183,13 @@ def initial_params(model: BodyModel, data: FrameData, config: FitConfig) -> list
         raise NoPersonError(data.name or None, "fewer than two torso keypoints (shoulders, hips) detected")
     base = model.rest_params()
     rest_kp = model.forward(base).keypoints
-    # Depth by similar triangles on the torso edges.  An edge turned away from the image plane
-    # (a side view shortens the shoulder width, a torso leaning toward the camera or lying
-    # shortens shoulder-to-hip) only ever looks shorter, so it overestimates depth; the
-    # smallest estimate over the four edges is the most nearly parallel one ("least
-    # foreshortened": start depth error 0.23 m vs 0.61 m for PROX's mean of the two sides on the
-    # priors benchmark), yet the side edges gave the better final fits there, so they stay the
-    # default (config.init_depth; benchmarks/RESULTS.md).
+    # Depth by similar triangles, PROX's rule: the mean over the two shoulder-hip edges (the
+    # shoulder and hip widths if neither is seen).
     edges = [("LShoulder", "LHip"), ("RShoulder", "RHip"), ("LShoulder", "RShoulder"), ("LHip", "RHip")]
     image_len = {(a, b): np.linalg.norm(kp[_IDX[a], :2] - kp[_IDX[b], :2]) for a, b in edges if have(a) and have(b)}
     ratio = {e: np.linalg.norm(rest_kp[_IDX[e[0]]] - rest_kp[_IDX[e[1]]]) / n for e, n in image_len.items() if n > 5}
-    # "sides": PROX's rule, the mean over the two shoulder-hip edges (the widths if neither).
     sides = [ratio[e] for e in edges[:2] if e in ratio] or list(ratio.values())
-    chosen = np.mean(sides) if config.init_depth == "sides" and sides else min(ratio.values(), default=None)
-    depth = cam.fx * float(chosen) if chosen is not None else 3.0
+    depth = cam.fx * float(np.mean(sides)) if sides else 3.0
     centre_2d = np.mean([kp[_IDX[n], :2] for n in torso], axis=0)
     ray = cam.pixel_rays(centre_2d[None])[0]
     axis = cam.R_WC[:, 2]
