@@ -2,8 +2,7 @@
 """Before/after of the exact check on the scan (issue #17): prox-mode fits of a few frames.
 
 For each recording's first ``--frames`` frames (or the 1-based ``--only`` indices) and each
-variant -- "off" (``FitConfig.exact_check=False``), or a scan-row form of ``frame.SCAN_ROWS``
-("exact", the default, "plane", "correction") -- fits the frame with the prox defaults and
+variant -- "off" (``FitConfig.exact_check=False``) or "exact" (the default) -- fits the frame with the prox defaults and
 prints one JSON line: deepest penetration on the scan (mm, re-measured on the final body),
 success, the last stage's status, fit seconds and the check's seconds.  ``--json`` keeps all.
 
@@ -35,7 +34,7 @@ def main(argv=None):
     ap.add_argument("--recordings", required=True, help="comma-separated")
     ap.add_argument("--frames", type=int, default=6, help="first N frames of each recording")
     ap.add_argument("--only", default=None, help="1-based frame indices among those (comma-separated)")
-    ap.add_argument("--variants", default="off,exact")
+    ap.add_argument("--variants", default="off,exact", help="comma-separated: off, exact")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     ds = ProxDataset(args.dataset)
@@ -55,7 +54,8 @@ def main(argv=None):
         for frame in frames:
             data = frame_data(ds, rec, frame, camera, scene, FitConfig(mode="prox"))
             for variant in args.variants.split(","):
-                F.SCAN_ROWS = "exact" if variant == "off" else variant
+                if variant not in ("off", "exact"):
+                    ap.error(f"unknown variant {variant!r} (off, exact)")
                 config = FitConfig(mode="prox", exact_check=variant != "off")
                 t = time.perf_counter()
                 fit = fit_frame(model, data, config)

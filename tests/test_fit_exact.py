@@ -161,29 +161,6 @@ def test_exact_check_cost_is_one_query_of_the_skin(model, slab):
     assert check.infeasible(config.with_(exact_limit=0.05)) is None
 
 
-def test_tangent_plane_rows_are_exact_at_the_reference_point_and_linear(slab):
-    """The default scan rows: at the round's start each row is the exact signed distance; a
-    step along the plane's normal changes it by the step (linear), and it keeps its side of
-    the plane past the slab's medial surface (no flip, unlike the exact distance)."""
-    rng = np.random.default_rng(1)
-    v0 = rng.uniform([-0.4, -0.1, 0.34], [0.4, 0.4, 0.44], (50, 3))  # inside the slab
-    d0, g0 = slab.exact.query(v0, with_gradient=True)
-    planes = F.TangentPlanes(v0 - d0[:, None] * g0, g0)
-    np.testing.assert_allclose(planes.query(v0), d0, atol=1e-12)
-    step = rng.uniform(-0.2, 0.2, (50, 1))
-    d, g = planes.query(v0 + step * g0, with_gradient=True)
-    np.testing.assert_allclose(d, d0 + step[:, 0], atol=1e-12)
-    np.testing.assert_array_equal(g, g0)
-    top = g0[:, 2] > 0.99  # nearest face: the top one (z = 0.45)
-    assert top.sum() > 10
-    down = v0 - top[:, None] * [0, 0, 0.1]  # those 10 cm down: past the medial plane (z = 0.39)
-    through = planes.query(down)[top]
-    np.testing.assert_allclose(through, d0[top] - 0.1, atol=1e-12)  # still inside, 10 cm deeper
-    assert np.all(slab.exact.query(down[top]) > through + 0.02)  # the exact distance has flipped sides
-    with pytest.raises(ValueError, match="rows"):
-        planes.query(v0[:3])
-
-
 def test_sequence_window_uses_the_same_exact_rounds(model, slab, camera):
     """A window of three frames of the sunk body (``sequence.fit_window``): without the exact
     check it ends feasible on the grid but deeper than the tolerance on the scan; with it

@@ -380,7 +380,7 @@ def _stage_terms(model, state, layout, stage: Stage, data: FrameData, config: Fi
             if config.penetration == "constraint":
                 constraints.append(pen)
                 if ctx.get("scan_points") is not None:  # rows the grid misjudged (ActiveSet)
-                    constraints.append(scan_rows(model, state, data.scene, ctx["scan_points"], config))
+                    constraints.append(scan_rows(data.scene, ctx["scan_points"], config))
             else:
                 pen.weight = config.penalty_weight
                 costs.append(pen)
@@ -476,9 +476,6 @@ def _screened_penetration_points(model, params, sdf, candidates, config, extra=(
 # ----------------------------------------------------------------------------- active set
 ACTIVE_SLACK = 1e-3  # m beyond penetration_tolerance before a vertex counts as penetrating
 EXACT_ROUNDS = 2  # re-solves a stage (or window) may spend on rows the grid misjudged
-# Form of the rows of misjudged vertices (``scan_rows``): "exact" (default), "plane" or
-# "correction"; see ``scan_rows`` and benchmarks/RESULTS.md ("Exact check on the scan").
-SCAN_ROWS = "exact"
 
 
 @dataclass
@@ -518,59 +515,14 @@ def scan_check(model: BodyModel, params: BodyParams, scene, config: FitConfig, r
                      rounds=rounds, time=time.perf_counter() - t0)
 
 
-class TangentPlanes:
-    """Per-row tangent planes of the scan, in ``SDFGrid.query``'s form (W frame, metres).
-
-    Row i is ``g_i . (p_i - c_i)``: the signed distance to the plane through the closest scan
-    point ``c_i`` with the exact distance gradient ``g_i`` (unit, towards the free side; the
-    pseudo-normal where the closest point is inside a face), both taken at a reference point.
-    At the reference point it equals the exact signed distance; it is linear in p, so it
-    neither flips across the medial surface of a thin part nor lets a vertex through it.
-    ``query`` takes exactly the rows' points, in row order (as ``terms.Penetration`` calls it).
-    """
-
-    def __init__(self, closest: np.ndarray, gradient: np.ndarray):
-        self.closest = np.asarray(closest, float).reshape(-1, 3)
-        self.gradient = np.asarray(gradient, float).reshape(-1, 3)
-
-    def query(self, p_W: np.ndarray, with_gradient: bool = False):
-        p = np.asarray(p_W, float).reshape(-1, 3)
-        if len(p) != len(self.closest):
-            raise ValueError(f"TangentPlanes has {len(self.closest)} rows, queried with {len(p)} points")
-        d = np.einsum("ij,ij->i", p - self.closest, self.gradient)
-        return (d, self.gradient.copy()) if with_gradient else d
-
-
-def scan_rows(model: BodyModel, state: FitState, scene, points, config: FitConfig) -> T.Penetration:
-    """Non-penetration rows of the vertices the grid misjudged (``points``), from the scan.
-
-    Forms (``SCAN_ROWS``), with ``v0`` the vertices at the round's start:
-
-    * "exact" (default): ``d_scan(v) >= -tol``, the scan's exact signed distance with its
-      exact gradient (``PseudoNormalSDF.query``; the pseudo-normal inside a face), evaluated
-      at every iteration, so the closest feature follows the vertex.
-    * "plane": ``g0 . (v - c0) >= -tol``, the scan's tangent plane at ``v0``'s closest point
-      ``c0`` (``TangentPlanes``): exact at ``v0``, linear after, so it cannot flip across the
-      medial surface of a thin part; but a body already straddling that surface gets planes
-      facing both ways.
-    * "correction": ``d_grid(v) + (d_scan(v0) - d_grid(v0)) >= -tol`` (a per-row tolerance),
-      the grid's gradient, which is ~0 where the grid cannot see a thin part.
-
-    Measured (benchmarks/RESULTS.md, "Exact check on the scan"): all three reach the
-    tolerance where the grid misjudges by a centimetre or two; on a slab the grid cannot see
-    (8 cm on a 16^3 grid, the body already at its medial plane) only "exact" did (5.0 mm;
-    "plane" and "correction" stalled at 40 mm).
-    """
-    tol = config.penetration_tolerance
-    if SCAN_ROWS == "exact":
-        return T.Penetration(scene.exact, points, tolerance=tol, name="penetration (scan)")
-    v0 = model.forward(state.base, vertex_ids=points.ids).vertices
-    if SCAN_ROWS == "plane":
-        d0, g0 = scene.exact.query(v0, with_gradient=True)
-        return T.Penetration(TangentPlanes(v0 - d0[:, None] * g0, g0), points, tolerance=tol,
-                             name="penetration (scan)")
-    delta = scene.exact.query(v0) - scene.sdf.query(v0)
-    return T.Penetration(scene.sdf, points, tolerance=tol + delta, name="penetration (scan)")
+def scan_rows(scene, points, config: FitConfig) -> T.Penetration:
+    """Non-penetration rows of the vertices the grid misjudged (``points``), from the scan:
+    ``d_scan(v) >= -tol``, the scan's exact signed distance with its exact gradient
+    (``PseudoNormalSDF.query``; the pseudo-normal inside a face), evaluated at every iteration,
+    so the closest feature follows the vertex.  Tangent planes frozen at the round's start and
+    the grid plus a frozen offset were measured worse where the grid cannot see a thin part
+    (benchmarks/RESULTS.md, "Exact check on the scan")."""
+    return T.Penetration(scene.exact, points, tolerance=config.penetration_tolerance, name="penetration (scan)")
 
 
 @dataclass
