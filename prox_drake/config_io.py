@@ -166,24 +166,24 @@ def unknown_key(source, where: str, key: str, valid) -> InputError:
 
 
 # ----------------------------------------------------------------------------- removed options
-# (config class name, field) -> (the field's old default as JSON data, where it went).  Session 7
-# (issue #17, item 6) removed options that were off by default and measured worse; their tables
-# stay in benchmarks/RESULTS.md.
-_SESSION7 = "session 7, measured worse; its table is in benchmarks/RESULTS.md"
+# (config class name, field) -> (the field's old default as JSON data, what it was and why it
+# went).  Session 7 (issue #17, item 6) removed options that were off by default and measured
+# worse; their tables stay in benchmarks/RESULTS.md.
+_S7 = "removed in session 7: off by default and measured worse, its table is in benchmarks/RESULTS.md"
 REMOVED: dict[tuple[str, str], tuple[Any, str]] = {
-    ("FitConfig", "limb_trial"): (False, f"the limb depth trial: {_SESSION7}"),
-    ("FitConfig", "depth_candidates"): (1, f"the scene depth trial: {_SESSION7}"),
-    ("FitConfig", "depth_trial_iterations"): (8, f"the scene depth trial: {_SESSION7}"),
-    ("FitConfig", "pose_prior"): ("l2", f"the anatomical pose prior (only the L2 prior is left): {_SESSION7}"),
+    ("FitConfig", "limb_trial"): (False, f"the limb depth trial, {_S7}"),
+    ("FitConfig", "depth_candidates"): (1, f"the scene depth trial's candidates, {_S7}"),
+    ("FitConfig", "depth_trial_iterations"): (8, f"the scene depth trial's iterations, {_S7}"),
+    ("FitConfig", "pose_prior"): ("l2", f"the choice of the anatomical pose prior, {_S7}; the L2 prior is left"),
     ("FitConfig", "pose_prior_config"): (
         {"deviation": 1.0, "function_scale": [1.0, 1.0, 1.0], "chain": 1.0, "symmetry": 0.0, "neutral": "relaxed",
          "relaxed_arm_angle": 0.24434609527920614, "fallback_range": 1.5707963267948966, "reference_range": None},
-        f"the anatomical pose prior's sub-weights: {_SESSION7}"),
-    ("FitConfig", "shape_prior"): ("gaussian", f"the population shape prior (only the Gaussian is left): {_SESSION7}"),
-    ("FitConfig", "stature"): (None, f"the population shape prior's known stature: {_SESSION7}"),
-    ("FitConfig", "gender"): (None, f"the population shape prior's known gender: {_SESSION7}"),
-    ("FitConfig", "init_depth"): ("sides", f"the least foreshortened start depth (PROX's 'sides' rule is left): "
-                                           f"{_SESSION7}"),
+        f"the anatomical pose prior's sub-weights, {_S7}"),
+    ("FitConfig", "shape_prior"): ("gaussian", f"the choice of the population shape prior, {_S7}; the Gaussian is left"),
+    ("FitConfig", "stature"): (None, f"the population shape prior's known stature, {_S7}"),
+    ("FitConfig", "gender"): (None, f"the population shape prior's known gender, {_S7}"),
+    ("FitConfig", "init_depth"): ("sides", f"the choice of the least foreshortened start depth, {_S7}; "
+                                           "PROX's 'sides' rule is left"),
 }
 _warned: set[str] = set()
 
@@ -211,9 +211,9 @@ def _removed_option(cls, source, where: str, key: str, value) -> None:
     default, note = REMOVED[(cls.__name__, key)]
     full = f"{where}.{key}" if where else key
     if not _is_old_default(value, default):
-        raise InputError(source, f"'{full}' is an option that was removed ({note}); this file sets it to "
-                                 f"{_got(value)}, which can no longer be fitted: delete the key to fit without it")
-    line = f"warning: {source or cls.__name__}: ignoring '{full}' (removed, {note}; its value is the old default)"
+        raise InputError(source, f"'{full}' is no longer an option ({note}); this file sets it to {_got(value)}, "
+                                 "which this version cannot fit (delete the key to fit with the current behaviour)")
+    line = f"warning: {source or cls.__name__}: ignoring '{full}', set to its old default ({note})"
     if line not in _warned:
         _warned.add(line)
         print(line, file=sys.stderr)

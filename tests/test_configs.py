@@ -388,6 +388,67 @@ def test_a_resume_over_other_frames_keeps_every_result_replayable(dataset, tmp_p
         claim_run_config(tmp_path, rec, run_config(ds, rec, "anny", fit, sequence=SequenceConfig(frame=fit)))
 
 
+# ----------------------------------------------------------------------------- removed options
+# What a results folder's config.json of a run before session 7 holds for the removed options
+# (their defaults then); config_io.REMOVED lists them.
+OLD_DEFAULTS = {"limb_trial": False, "depth_candidates": 1, "depth_trial_iterations": 8, "init_depth": "sides",
+                "pose_prior": "l2", "shape_prior": "gaussian", "stature": None, "gender": None,
+                "pose_prior_config": {"deviation": 1.0, "function_scale": [1.0, 1.0, 1.0], "chain": 1.0,
+                                      "symmetry": 0.0, "neutral": "relaxed", "relaxed_arm_angle": 0.24434609527920614,
+                                      "fallback_range": 1.5707963267948966, "reference_range": None}}
+
+
+def test_an_old_config_with_removed_options_at_their_defaults_loads_with_one_warning_each(tmp_path, capsys):
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps({"fit": {**to_data(FitConfig(mode="rgb")), **OLD_DEFAULTS}}))
+    assert from_dict(FitConfig, load_file(path)["fit"], source=path, where="fit") == FitConfig(mode="rgb")
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == len(OLD_DEFAULTS)
+    for key in OLD_DEFAULTS:
+        assert sum(line.startswith(f"warning: {path}: ignoring 'fit.{key}', set to its old default (") and
+                   "removed in session 7" in line for line in lines) == 1, key
+    from_dict(FitConfig, load_file(path)["fit"], source=path, where="fit")  # loaded again (fit.py checks, then builds)
+    assert capsys.readouterr().err == ""
+    # A partial sub-mapping at its defaults, and an int for a float default, are the old default too.
+    assert from_dict(FitConfig, {"pose_prior_config": {"chain": 1}, "limb_trial": False}) == FitConfig()
+
+
+@pytest.mark.parametrize("key, value", [("limb_trial", True), ("depth_candidates", 3), ("init_depth", "least_foreshortened"),
+                                        ("pose_prior", "anatomical"), ("shape_prior", "population"), ("stature", 1.7),
+                                        ("pose_prior_config", {"symmetry": 0.1})])
+def test_an_old_config_using_a_removed_option_is_an_error_naming_it(key, value, tmp_path):
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps({"fit": {key: value}}))
+    with pytest.raises(InputError) as err:
+        from_dict(FitConfig, load_file(path)["fit"], source=path, where="fit")
+    text = str(err.value)
+    assert text.startswith(f"{path}: 'fit.{key}' is no longer an option (") and "\n" not in text
+    assert "removed in session 7" in text and "benchmarks/RESULTS.md" in text and "delete the key" in text
+
+
+def test_fit_program_names_a_removed_option_in_one_line(tmp_path):
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps({"fit": {"limb_trial": True}}))
+    run = _run("fit.py", "--config", path, "--out", tmp_path / "out")
+    assert run.returncode == 2 and run.stderr.count("\n") == 1 and "Traceback" not in run.stderr
+    assert run.stderr.startswith(f"error: {path}: 'fit.limb_trial' is no longer an option (the limb depth trial")
+
+
+def test_a_results_folder_of_an_old_run_resumes_unless_it_used_a_removed_option(tmp_path, capsys):
+    rec, fit = "Rec", FitConfig(mode="rgb")
+    record = run_config(tmp_path / "ds", rec, "anny", fit)
+    results = tmp_path / "out" / rec / "results" / "f0"
+    results.mkdir(parents=True)
+    (results / "000.npz").write_bytes(b"")
+    path = tmp_path / "out" / rec / "config.json"
+    path.write_text(json.dumps({**record, "fit": {**record["fit"], **OLD_DEFAULTS}}))
+    claim_run_config(tmp_path / "out", rec, record)  # same run: resumes
+    assert "limb_trial" not in json.loads(path.read_text())["fit"]
+    path.write_text(json.dumps({**record, "fit": {**record["fit"], "limb_trial": True}}))
+    with pytest.raises(InputError, match=r"differing: fit\.limb_trial"):
+        claim_run_config(tmp_path / "out", rec, record)
+
+
 def test_sequence_run_record_loads_back_into_the_same_sequence_config(dataset, tmp_path):
     ds, rec = dataset
     seq = SequenceConfig(frame=FitConfig(mode="proxd", keypoint_sigma=70.0), window=6, overlap=2,
