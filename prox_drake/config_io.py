@@ -26,6 +26,7 @@ import enum
 import json
 import os
 import re
+import sys
 import types
 import typing
 from pathlib import Path
@@ -164,6 +165,60 @@ def unknown_key(source, where: str, key: str, valid) -> InputError:
     return InputError(source, f"unknown key '{full}' ({hint}valid: {', '.join(valid)})")
 
 
+# ----------------------------------------------------------------------------- removed options
+# (config class name, field) -> (the field's old default as JSON data, what it was and why it
+# went).  Session 7 (issue #17, item 6) removed options that were off by default and measured
+# worse; their tables stay in benchmarks/RESULTS.md.
+_S7 = "removed in session 7: off by default and measured worse, its table is in benchmarks/RESULTS.md"
+REMOVED: dict[tuple[str, str], tuple[Any, str]] = {
+    ("FitConfig", "limb_trial"): (False, f"the limb depth trial, {_S7}"),
+    ("FitConfig", "depth_candidates"): (1, f"the scene depth trial's candidates, {_S7}"),
+    ("FitConfig", "depth_trial_iterations"): (8, f"the scene depth trial's iterations, {_S7}"),
+    ("FitConfig", "pose_prior"): ("l2", f"the choice of the anatomical pose prior, {_S7}; the L2 prior is left"),
+    ("FitConfig", "pose_prior_config"): (
+        {"deviation": 1.0, "function_scale": [1.0, 1.0, 1.0], "chain": 1.0, "symmetry": 0.0, "neutral": "relaxed",
+         "relaxed_arm_angle": 0.24434609527920614, "fallback_range": 1.5707963267948966, "reference_range": None},
+        f"the anatomical pose prior's sub-weights, {_S7}"),
+    ("FitConfig", "shape_prior"): ("gaussian", f"the choice of the population shape prior, {_S7}; the Gaussian is left"),
+    ("FitConfig", "stature"): (None, f"the population shape prior's known stature, {_S7}"),
+    ("FitConfig", "gender"): (None, f"the population shape prior's known gender, {_S7}"),
+    ("FitConfig", "init_depth"): ("sides", f"the choice of the least foreshortened start depth, {_S7}; "
+                                           "PROX's 'sides' rule is left"),
+}
+_warned: set[str] = set()
+
+
+def _is_old_default(value, default) -> bool:
+    """``value`` (JSON/YAML data) equals the removed option's old default (mappings: every key
+    given has its default value)."""
+    if isinstance(default, dict):
+        return isinstance(value, dict) and all(k in default and _is_old_default(v, default[k]) for k, v in value.items())
+    if isinstance(default, list):
+        return isinstance(value, (list, tuple)) and _freeze(value) == _freeze(default)
+    if isinstance(default, float):
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and float(value) == default
+    return type(value) is type(default) and value == default
+
+
+def removed_at_default(cls_name: str, key: str, value) -> bool:
+    """Whether ``key`` of config class ``cls_name`` is a removed option given at its old default."""
+    entry = REMOVED.get((cls_name, key))
+    return entry is not None and _is_old_default(value, entry[0])
+
+
+def _removed_option(cls, source, where: str, key: str, value) -> None:
+    """A removed option's key: ignored with one warning at its old default, else InputError."""
+    default, note = REMOVED[(cls.__name__, key)]
+    full = f"{where}.{key}" if where else key
+    if not _is_old_default(value, default):
+        raise InputError(source, f"'{full}' is no longer an option ({note}); this file sets it to {_got(value)}, "
+                                 "which this version cannot fit (delete the key to fit with the current behaviour)")
+    line = f"warning: {source or cls.__name__}: ignoring '{full}', set to its old default ({note})"
+    if line not in _warned:
+        _warned.add(line)
+        print(line, file=sys.stderr)
+
+
 def from_dict(cls, data, *, source=None, where: str = "", base=None):
     """A ``cls`` dataclass instance from a mapping, type-checked field by field.
 
@@ -176,8 +231,9 @@ def from_dict(cls, data, *, source=None, where: str = "", base=None):
             defaults).  Nested dataclass fields merge into ``base``'s; tuples are replaced.
 
     Raises:
-        InputError: an unknown key, a value of the wrong type, a missing required key, or a
-            value ``cls.__post_init__`` rejects; the message names the dotted key.
+        InputError: an unknown key, a value of the wrong type, a missing required key, a
+            removed option (``REMOVED``) not at its old default, or a value
+            ``cls.__post_init__`` rejects; the message names the dotted key.
     """
     label = where or cls.__name__
     if isinstance(data, cls):
@@ -188,6 +244,9 @@ def from_dict(cls, data, *, source=None, where: str = "", base=None):
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     for key in data:
         if key not in fields:
+            if (cls.__name__, key) in REMOVED:
+                _removed_option(cls, source, where, key, data[key])
+                continue
             raise unknown_key(source, where, str(key), fields)
     kwargs = {}
     for name, f in fields.items():
@@ -360,6 +419,9 @@ def claim_run_config(out, rec: str, record: dict, overwrite: bool = False, free=
         if not isinstance(old, dict):
             raise InputError(path, "unreadable run configuration next to existing results; rerun with --overwrite "
                                    "to refit, or use another --out")
+        for section, cls_name in (("fit", "FitConfig"), ("sequence", "SequenceConfig")):
+            if isinstance(old.get(section), dict):  # removed options at their old defaults: as if absent
+                old[section] = {k: v for k, v in old[section].items() if not removed_at_default(cls_name, k, v)}
         ours = new
         if "recording" not in old:  # written before run_config (fit, model, dataset): compare those
             old = {k: v for k, v in old.items() if k != "init"}
