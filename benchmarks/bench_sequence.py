@@ -67,8 +67,8 @@ def _config(window: int, overlap: int, candidates: str | None = None):
 
     frame = FitConfig(mode="prox", solver=SolverConfig(name="gn"))
     seq = SequenceConfig(frame=frame, window=window, overlap=overlap)
-    if candidates is not None:  # "none": the per-frame seed only
-        seq = seq.with_(mode_candidates=tuple(c for c in candidates.split(",") if c and c != "none"))
+    if candidates is not None:  # "none": the per-frame seed only; else tracked seeds ("forward,backward")
+        seq = seq.with_(track_candidates=tuple(c for c in candidates.split(",") if c and c != "none"))
     return frame, seq
 
 
@@ -381,7 +381,7 @@ def main(argv=None) -> int:
     p.add_argument("--scaling", default="30,60,120,240", help="sequence lengths T of the scaling table")
     p.add_argument("--missing", type=float, default=0.1, help="share of frames without a detection")
     p.add_argument("--scaling-candidates", default=None,
-                   help="window mode candidates for the scaling part (comma-separated, 'none': the per-frame seed "
+                   help="window tracked seeds for the scaling part (comma-separated forward/backward, 'none': the per-frame seed "
                         "only; default: SequenceConfig's)")
     p.add_argument("--skip", default="", help="comma-separated parts to skip: comparison, scaling, missing")
     p.add_argument("--workers", type=int, default=2)

@@ -87,6 +87,8 @@ fit:
     options: []  # extra solver options: [[key, value], ...] (Drake option names)
     feasibility: 0.0001  # constraint violation above which a binding is reported violated
     polish_iterations: 15  # iteration limit of the gn+snopt / gn+ipopt polish
+    stage_time_limit: 10.0  # seconds per stage (null: none); then the best feasible point, "time limit"
+    frame_time_limit: 30.0  # seconds per frame; later stages get what is left
   penetration: 'constraint'  # E_P as 'constraint' (hard rows), 'penalty' (PROX's squared hinge) or 'off'
   self_penetration: 'off'  # skeleton-sphere self-penetration: 'constraint', 'penalty' or 'off'
   contact: true  # E_C on in scene modes

@@ -30,11 +30,11 @@ sequence:
   init_sigma: 0.06666666666666667  # Gaussian filter of the per-frame starts over time (s, 2/30; 0: off)
   contact_parts: ['L_Leg', 'R_Leg', 'gluteus']  # parts of the contact-static term (LEMO: feet and gluteus)
   contact_vertices: 200  # their farthest-point sample size
-  mode_candidates: []  # start poses each window is also solved from (e.g. [sit])
   track_candidates: ['forward', 'backward']  # tracked seeds each window is also solved from: forward, backward
   candidate_gap: 0.03  # a seed within this mean keypoint distance (m) of a listed one is not solved
   candidate_iterations: 0  # screening iterations per seed (0: every seed gets the full solve)
   contact_max_distance: 0.03  # E_C band (m) in the window program (null: the fit section's)
+  time_limit: 120.0  # seconds per window solve (null: none)
 
 fit:
   mode: 'prox'  # rgb, prox, smplifyd or proxd
@@ -116,6 +116,8 @@ fit:
     options: []  # extra solver options: [[key, value], ...] (Drake option names)
     feasibility: 0.0001  # constraint violation above which a binding is reported violated
     polish_iterations: 15  # iteration limit of the gn+snopt / gn+ipopt polish
+    stage_time_limit: 10.0  # seconds per stage (null: none); then the best feasible point, "time limit"
+    frame_time_limit: 30.0  # seconds per frame; later stages get what is left
   penetration: 'constraint'  # E_P as 'constraint' (hard rows), 'penalty' (PROX's squared hinge) or 'off'
   self_penetration: 'off'  # skeleton-sphere self-penetration: 'constraint', 'penalty' or 'off'
   contact: true  # E_C on in scene modes

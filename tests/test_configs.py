@@ -59,7 +59,7 @@ def _changed(tp, value, name):
             return (Stage("only", pose_prior=7.0, gn_iterations=2),) + value[:1]
         if args and args[-1] is not Ellipsis:
             return tuple(_changed(a, v, name) for a, v in zip(args, value))
-        return value[:-1] if value else ("L_Hand",) if name != "mode_candidates" else ("sit",)
+        return value[:-1] if value else ("L_Hand",)
     raise AssertionError(f"no change rule for {name}: {tp}")
 
 
@@ -452,7 +452,7 @@ def test_a_results_folder_of_an_old_run_resumes_unless_it_used_a_removed_option(
 def test_sequence_run_record_loads_back_into_the_same_sequence_config(dataset, tmp_path):
     ds, rec = dataset
     seq = SequenceConfig(frame=FitConfig(mode="proxd", keypoint_sigma=70.0), window=6, overlap=2,
-                         track_candidates=("backward",), mode_candidates=("sit",), pinned=1)
+                         track_candidates=("backward",), pinned=1)
     path = tmp_path / "config.json"
     path.write_text(json.dumps(run_config(ds, rec, "anny", seq.frame, frames="0:12", sequence=seq,
                                           init_results=tmp_path / "init")))

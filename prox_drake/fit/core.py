@@ -221,6 +221,7 @@ def solve_rounds(problem: FitProblem, solver: str = "gn", iterations: int = 30, 
     report.time = time.perf_counter() - t0
     report.rounds = round_ + 1
     report.history = history
+    report.scan = None if problem.T == 1 else {}
     if rows is not None:
         checks = rows.checks()
         report.scan = checks.get(0) if problem.T == 1 else checks
