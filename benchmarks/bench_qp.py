@@ -7,7 +7,9 @@ form (``step_qp.slack_form``: one slack per finite row side, ``s >= 0`` priced p
 objective of each answer is evaluated the same way (slacks eliminated, ``step_qp.elastic_objective``)
 and compared with the reference, Clarabel (through Drake) at 1e-12 tolerances; an answer
 violating the hard bounds by more than 1e-7, or no answer, is a failure.  Objective error:
-``|f - f_ref| / max(|f_ref|, 1)``; "bad" counts errors above 1e-6.
+``(f - f_ref) / max(|f_ref|, 1)``, shown where positive (the answer worse than the reference);
+"err > 1e-6" counts those above 1e-6, "below ref" the answers *better* than the reference by
+more than 1e-6 (the reference's own inaccuracy: it happened on a few 400-1000-row QPs).
 
 Input: ``.npz`` files written by ``benchmarks/profile_scene.py --dump DIR`` (frame QPs: dense
 ``H``, ``A``; window QPs: ``*_window_*.npz`` with sparse H / A), or, without a folder, a small
@@ -268,7 +270,7 @@ def evaluate(qp, x, ref_f):
     if bound > 1e-7:
         return None, f"bounds violated {bound:.1e}"
     f = elastic_objective(qp["H"], qp["q"], qp["A"], qp["lo"], qp["hi"], qp["price"], x)
-    return abs(f - ref_f) / max(abs(ref_f), 1.0), None
+    return (f - ref_f) / max(abs(ref_f), 1.0), None
 
 
 SLOW = {"daqp", "proxqp_dense", "proxqp_sparse", "osqp", "drake_osqp"}  # seconds to minutes on 1000+ rows
@@ -284,7 +286,7 @@ def run(qps, names, repeat, row_limit=400):
     stats = {}
     for name in names:
         fn, windows_ok, label = SOLVERS[name]
-        times, errs, fails, bad = [], [], 0, 0
+        times, errs, fails, bad, below = [], [], 0, 0, 0
         skipped = 0
         for qp, ref in zip(qps, refs):
             if qp["window"] and not windows_ok:
@@ -309,14 +311,15 @@ def run(qps, names, repeat, row_limit=400):
             if err is None:
                 fails += 1
             else:
-                errs.append(err)
+                errs.append(max(err, 0.0))
                 bad += err > 1e-6
+                below += err < -1e-6
         if not times:
             continue
         t = np.array(times) * 1e3
         e = np.array(errs) if errs else np.array([np.nan])
         stats[name] = [label, len(t), f"{np.median(t):.2f}", f"{np.percentile(t, 90):.2f}", f"{t.max():.1f}", fails,
-                       f"{np.median(e):.1e}", f"{e.max():.1e}", bad, skipped]
+                       f"{np.median(e):.1e}", f"{e.max():.1e}", bad, below, skipped]
     rows_out = list(stats.values())
     return rows_out, sum(r is None for r in refs)
 
@@ -341,7 +344,15 @@ def main(argv=None) -> int:
                   "window QPs": [load(f) for f in pick(windows, args.max_windows)]}
     else:
         groups = {"frame QPs (random)": random_qps()}
-    names = [s for s in args.solvers.split(",") if s]
+    names = []
+    for s in (s for s in args.solvers.split(",") if s):
+        mod = {"daqp": "daqp", "proxqp_dense": "proxsuite", "proxqp_sparse": "proxsuite", "osqp": "osqp"}.get(s)
+        try:
+            if mod:
+                __import__(mod)
+            names.append(s)
+        except ImportError:  # benchmark-only solvers: pip install proxsuite osqp
+            print(f"({s}: {mod} not installed, skipped)")
     print(machine())
     for label, qps in groups.items():
         if not qps:
@@ -354,7 +365,7 @@ def main(argv=None) -> int:
         if no_ref:
             print(f"  ({no_ref} QPs without a reference: the tight Clarabel failed; not scored)")
         print(table(["solver", "QPs", "median ms", "p90 ms", "max ms", "failures", "median obj. err", "max obj. err",
-                     "err > 1e-6", f"skipped (> {args.row_limit} rows)"], rows))
+                     "err > 1e-6", "below ref by > 1e-6", f"skipped (> {args.row_limit} rows)"], rows))
     return 0
 
 

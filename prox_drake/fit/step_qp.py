@@ -66,7 +66,8 @@ def _daqp_hard(H, q, A, lo, hi, dlo, dhi, price):
     sense = np.zeros(n + m, dtype=np.int32)
     sense[np.isfinite(blower) & (blower == bupper)] = 5  # equality rows
     x, _, flag, info = daqp.solve(np.ascontiguousarray(H), np.ascontiguousarray(q),
-                                  np.ascontiguousarray(A) if m else np.zeros((0, n)), bupper, blower, sense)
+                                  np.ascontiguousarray(A) if m else np.zeros((0, n)), bupper, blower, sense,
+                                  primal_tol=1e-10)  # (default 1e-6: a row 1e-6 short costs price * 1e-6)
     if flag != 1 or not np.all(np.isfinite(x)):  # 1: optimal; -1: infeasible; others: failures
         return None
     lam = np.asarray(info["lam"])
