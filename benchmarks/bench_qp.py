@@ -331,6 +331,7 @@ def main(argv=None) -> int:
     ap.add_argument("--max-windows", type=int, default=12)
     ap.add_argument("--solvers", default=",".join(SOLVERS))
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--stages", default=None, help="only QPs of these stages, comma-separated (e.g. 'scene,scene entry')")
     ap.add_argument("--row-limit", type=int, default=400,
                     help="slack-form solvers (daqp, proxqp, osqp) skip QPs with more rows (they take seconds "
                          "to minutes there)")
@@ -338,6 +339,9 @@ def main(argv=None) -> int:
     if args.folder:
         files = sorted(glob.glob(os.path.join(args.folder, "*.npz")))
         frames = [f for f in files if "_window_" not in f]
+        if args.stages:
+            keep = set(args.stages.split(","))
+            frames = [f for f in frames if str(np.load(f)["stage"]) in keep]
         windows = [f for f in files if "_window_" in f]
         pick = lambda fs, k: [fs[i] for i in np.unique(np.linspace(0, len(fs) - 1, k).astype(int))] if len(fs) > k else fs  # noqa: E731
         groups = {"frame QPs": [load(f) for f in pick(frames, args.max)],

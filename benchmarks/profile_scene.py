@@ -218,6 +218,8 @@ def main(argv=None) -> int:
     ap.add_argument("--dump", default=None, help="folder for the step QPs (.npz)")
     ap.add_argument("--cprofile", type=int, default=0)
     ap.add_argument("--json", default=None, help="write the summary here")
+    ap.add_argument("--sequence", action="store_true", help="fit as a sequence (window QPs: *_window_*.npz)")
+    ap.add_argument("--window", default=None, help="--sequence: window length")
     args = ap.parse_args(argv)
     install(Path(args.dump) if args.dump else None, f"{args.recording}_{args.frames.replace(':', '-')}")
     sys.path.insert(0, str(ROOT / "programs"))
@@ -225,6 +227,8 @@ def main(argv=None) -> int:
 
     cmd = ["--dataset", args.dataset, "--recording", args.recording, "--mode", "prox", "--out", args.out,
            "--frames", args.frames, "--overwrite", "--quiet"]
+    if args.sequence:
+        cmd += ["--sequence"] + (["--window", args.window] if args.window else [])
     prof = cProfile.Profile() if args.cprofile else None
     t = time.perf_counter()
     if prof:
