@@ -13,7 +13,7 @@ more than 1e-6 (the reference's own inaccuracy: it happened on a few 400-1000-ro
 
 Input: ``.npz`` files written by ``benchmarks/profile_scene.py --dump DIR`` (frame QPs: dense
 ``H``, ``A``; window QPs: ``*_window_*.npz`` with sparse H / A), or, without a folder, a small
-random set of frame-shaped QPs (87 variables, 4-400 rows).
+random set of frame-shaped QPs (87 variables, 4-200 rows).
 
 Usage:
     OPENBLAS_NUM_THREADS=1 PYTHONPATH=. .venv/bin/python benchmarks/bench_qp.py [DIR] [--max 200]
@@ -59,13 +59,13 @@ def load(path: str) -> dict:
     return qp
 
 
-def random_qps(count: int = 40, seed: int = 0) -> list[dict]:
+def random_qps(count: int = 24, seed: int = 0) -> list[dict]:
     """Frame-shaped elastic QPs: 87 variables, one-sided rows (penetration: A dx >= lo), some
     infeasible together (so the price matters), box bounds."""
     rng = np.random.default_rng(seed)
     out = []
     for i in range(count):
-        n, m = 87, int(rng.choice([4, 20, 100, 400]))
+        n, m = 87, int(rng.choice([4, 20, 100, 200]))
         J = rng.normal(size=(2 * n, n)) * rng.lognormal(0, 2, size=n)
         H = 2 * J.T @ J + 1e-3 * np.eye(n)
         q = rng.normal(size=n) * 100
@@ -120,6 +120,12 @@ def s_step_qp(qp):
     from prox_drake.fit.step_qp import solve_step_qp
 
     return solve_step_qp(qp["H"], qp["q"], qp["A"], qp["lo"], qp["hi"], qp["dlo"], qp["dhi"], qp["price"])
+
+
+def s_step_qp_sparse(qp):
+    from prox_drake.fit.step_qp import solve_step_qp_sparse
+
+    return solve_step_qp_sparse(qp["H"], qp["q"], qp["A"], qp["lo"], qp["hi"], qp["dlo"], qp["dhi"], qp["price"])
 
 
 def s_daqp(qp, eps_prox=1e-2):
@@ -193,26 +199,9 @@ def _drake_prog(qp):
     dx = prog.NewContinuousVariables(n, "dx")
     H = qp["H"]
     if sp.issparse(H):
-        # One binding per chunk of ~200 variables: the pairs whose lower variable index falls in
-        # the chunk (symmetric, sums to H), like gn's row_blocks (a dense n x n binding is slow).
-        H = sp.csr_matrix(H)
-        Hc = H.tocoo()
-        chunk = 200
-        low = np.minimum(Hc.row, Hc.col) // chunk
-        for c in np.unique(low):
-            sel = low == c
-            r, col, val = Hc.row[sel], Hc.col[sel], Hc.data[sel]
-            v = np.unique(np.concatenate([r, col]))
-            pos = {int(x): i for i, x in enumerate(v)}
-            Q = np.zeros((len(v), len(v)))
-            np.add.at(Q, ([pos[int(x)] for x in r], [pos[int(x)] for x in col]), val)
-            qv = np.zeros(len(v))
-            own = (v // chunk) == c
-            qv[own] = qp["q"][v[own]]
-            prog.AddQuadraticCost(Q, qv, dx[v], is_convex=True)
-        rest = np.setdiff1d(np.arange(n), np.unique(np.concatenate([Hc.row, Hc.col])))
-        if len(rest):
-            prog.AddLinearCost(qp["q"][rest], dx[rest])
+        from prox_drake.fit.step_qp import add_sparse_quadratic_cost
+
+        add_sparse_quadratic_cost(prog, H, qp["q"], dx)  # one binding per chunk of 200 variables
     else:
         prog.AddQuadraticCost(H, qp["q"], dx, is_convex=True)
     prog.AddBoundingBoxConstraint(fin(qp["dlo"]), fin(qp["dhi"]), dx)
@@ -253,6 +242,7 @@ def s_drake_osqp(qp):
 SOLVERS = {  # key: (function, runs on window QPs, label)
     "dense_qp": (s_dense_qp, False, "dense_qp.solve_dense_qp (numpy active set)"),
     "step_qp": (s_step_qp, False, "step_qp.solve_step_qp (daqp hard -> dense_qp -> Clarabel)"),
+    "step_qp_sparse": (s_step_qp_sparse, True, "step_qp.solve_step_qp_sparse (Clarabel, chunked bindings)"),
     "daqp_hard": (s_daqp_hard, False, "daqp, rows hard + multiplier <= price check (alone)"),
     "daqp": (s_daqp, False, "daqp (slack form, eps_prox 1e-2)"),
     "proxqp_dense": (s_proxqp_dense, False, "proxqp dense (slack form, eps_abs 1e-9)"),
@@ -289,8 +279,8 @@ def run(qps, names, repeat, row_limit=400):
         times, errs, fails, bad, below = [], [], 0, 0, 0
         skipped = 0
         for qp, ref in zip(qps, refs):
-            if qp["window"] and not windows_ok:
-                continue
+            if qp["window"] != windows_ok and (qp["window"] or name == "step_qp_sparse"):
+                continue  # frame-only solvers skip windows; the window variant skips frames
             if name in SLOW and qp["A"].shape[0] > row_limit:
                 skipped += 1
                 continue
