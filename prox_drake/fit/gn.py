@@ -60,7 +60,7 @@ import scipy.sparse as sp
 from pydrake.solvers import BoundingBoxConstraint, ClarabelSolver, LinearConstraint, LinearCost, MathematicalProgram, \
     QuadraticCost
 
-from prox_drake.fit.dense_qp import solve_dense_qp
+from prox_drake.fit.step_qp import solve_step_qp
 from prox_drake.fit.hessian import row_blocks
 from prox_drake.fit.problem import eval_with_gradient
 from prox_drake.fit.report import SolveReport
@@ -367,12 +367,10 @@ def solve_blocks(cost_blocks, con_blocks, lb, ub, x0, damping_groups=None, callb
 def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight, warm=None):
     """Solve the step QP as a Drake MathematicalProgram; None if the QP failed.
 
-    Single frames (n <= DENSE_LIMIT) first try the dense active-set solver (``dense_qp.py``)
-    on the same elastic QP with its slacks eliminated (rows priced at ``elastic_weight``): its
-    answer is the exact minimiser.  Clarabel solves the QP when the active-set solver declines
-    (~16 % of the steps on the solver benchmark, about half on seated frames in contact with
-    hundreds of rows; Clarabel took 8-12 ms per step QP, up to ~100 ms from inside furniture,
-    ~30 % of a frame's fit before).
+    Single frames (n <= DENSE_LIMIT) go to ``step_qp.solve_step_qp`` (one dense Hessian, the
+    slacks eliminated: DAQP, then the numpy active-set solver, then Clarabel; chosen by
+    measurement, benchmarks/bench_qp.py).  Windows: the slack form by Clarabel here, one
+    quadratic binding per frame row of the banded Hessian (``hessian.row_blocks``).
     """
     floor = 1e-6 * max(diag.max(initial=1.0), 1.0)
     if n <= DENSE_LIMIT:
@@ -428,9 +426,9 @@ def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight
 
 
 def _dense_step(H, q, cons, dlo, dhi, n, elastic_weight, warm=None):
-    """The single-frame elastic step QP by the dense active-set solver (``dense_qp.py``, the
-    slacks eliminated: rows priced at ``elastic_weight``); None when it gives up (then
-    Clarabel solves the QP with its slack variables)."""
+    """The single-frame elastic step QP (rows priced at ``elastic_weight``) by ``step_qp``:
+    DAQP with the rows hard when their multipliers stay within the price, else the numpy
+    active-set solver and Clarabel; None when all decline (then ``_qp_step``'s Clarabel)."""
     rows = [(b, g, G, lo, hi) for b, g, G, lo, hi in cons if len(g)]
     m = sum(len(g) for _, g, _, _, _ in rows)
     A = np.zeros((m, n))
@@ -440,6 +438,6 @@ def _dense_step(H, q, cons, dlo, dhi, n, elastic_weight, warm=None):
         A[k:k + len(g), b.vars] = G
         clo[k:k + len(g)], chi[k:k + len(g)] = lo - g, hi - g
         k += len(g)
-    return solve_dense_qp(H, q, A, clo, chi, dlo, dhi, elastic_price=elastic_weight, warm=warm)
+    return solve_step_qp(H, q, A, clo, chi, dlo, dhi, elastic_weight, warm=warm)
 
 
