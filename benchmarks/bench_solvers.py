@@ -1,23 +1,25 @@
-"""Solver paths side by side (issue #10): the same synthetic frames through every solver, prox mode.
+"""Solvers on the same programs (issue #17): per-frame fits, and SNOPT / IPOPT cross-checking gn.
 
-Rows: Gauss-Newton SQP (``gn``: Levenberg-Marquardt steps whose QPs keep the linearised SDF
-rows hard), Gauss-Newton followed by a short SNOPT or IPOPT polish of the last stage
-(``gn+snopt``, ``gn+ipopt``), SNOPT alone (tolerances 1e-4 / 1e-5, warm-started stage to
-stage), IPOPT alone, and the PROX-style penalty baseline (every term a cost, penetration a
-squared hinge, scipy L-BFGS-B).  Columns: median and 90th-percentile wall time per frame,
-final objective (the last stage's cost terms that every row shares, i.e. without the
-penalty's own penetration cost; median over frames), max penetration and the share of frames
-deeper than 1 cm, PJE / V2V (mm), failures (the solver not reporting success or ending
-infeasible; the result is still written and evaluated) and skipped frames (no person
-detected: nothing to fit).
+Data: the independent validation set (``--independent DIR``: unpacked
+``../shared/validation/independent-2027.tar.xz``; people lying on a bed seen from the foot
+end, seated on a sofa and a chair at a desk, standing, two 30-frame sequences) and our own
+synthetic benchmark (``bench_fit.py``'s dataset, seed 2026: not used by tests).  Every frame is
+fitted in prox mode with the default configuration (``gn``; its stage and frame time limits
+included).
 
-The dataset is ``bench_fit.py``'s (seed 2026: not used by tests), generated once into
-``.cache/bench/``; results go to ``.cache/bench/solvers-s<seed>/<row>`` and are resumed, so an
-interrupted run continues.  Wall times depend on what else the machine runs: ``--timing ROW``
-re-fits that row alone into a fresh folder (one process) for the speed figure.
+Per frame:
 
-Run: ``.venv/bin/python benchmarks/bench_solvers.py [--frames 0:11] [--rows 'gn|snopt']
-[--workers 2] [--timing gn]``.
+* the whole fit's wall time, its last stage's objective and worst violation, its deepest
+  penetration on the scan (``FrameFit.exact``) and V2V to the ground truth;
+* the cross-check: the last stage's program, rebuilt at gn's answer (same terms, same rows),
+  solved by SNOPT and by IPOPT started there (``solve_rounds``, one round).  gn's answer is
+  *confirmed* when the reference solver reports success, ends feasible (<= 10 x the
+  feasibility tolerance) and changes the objective by less than 1 %;
+* with ``--cold K``, the first K frames are also fitted by SNOPT and IPOPT alone (every
+  stage; their own figures in the same table).
+
+Run: ``.venv/bin/python benchmarks/bench_solvers.py --independent out/val [--synthetic-frames 6]
+[--limit N] [--cold 4] [--json out.json]``.  Prints one table per data set and the cross-check.
 """
 
 from __future__ import annotations
@@ -25,125 +27,155 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _util import machine, table  # noqa: E402
-from bench_fit import dataset  # noqa: E402
-
-from prox_drake.paths import cache_dir  # noqa: E402
-
-ROWS = {  # name: (solver, penetration)
-    "gn": ("gn", "constraint"),
-    "gn+snopt": ("gn+snopt", "constraint"),
-    "gn+ipopt": ("gn+ipopt", "constraint"),
-    "snopt": ("snopt", "constraint"),
-    "ipopt": ("ipopt", "constraint"),
-    "penalty L-BFGS": ("lbfgs", "penalty"),
-}
 
 
-def slug(name: str) -> str:
-    return "".join(c if c.isalnum() else "_" for c in name)
-
-
-def run_row(args) -> tuple[str, list]:
-    name, root, out, frames = args
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    from prox_drake.body import load_body_model
-    from prox_drake.fit.config import FitConfig, SolverConfig
-    from prox_drake.fit.run import fit_recording
+def frames_of(root: Path, limit: int | None):
     from prox_drake.io import ProxDataset
 
-    solver, penetration = ROWS[name]
-    config = FitConfig(mode="prox", penetration=penetration, solver=SolverConfig(name=solver))
     ds = ProxDataset(root)
-    model = load_body_model("anny")
-    failed = []
+    out = []
     for rec in ds.recordings():
-        summary = fit_recording(ds, rec, model, config, out, frames=frames, progress=False)
-        failed += [f"{rec}/{frame}: {why}" for frame, why in summary.failed]
-    return name, failed
+        names = ds.frames(rec)
+        if limit is not None:
+            names = names[:limit]
+        out += [(rec, f) for f in names]
+    return ds, out
 
 
-def row_stats(out: Path) -> dict:
-    """Per-frame times, shared-term objectives and success flags read back from the results."""
-    from prox_drake.io import read_frame_result
+def cross_check(model, fit, data, config, solver: str) -> dict:
+    """The last stage's program at gn's answer, solved by ``solver`` from there."""
+    from prox_drake.fit.core import solve_rounds
+    from prox_drake.fit.frame import scene_context, stage_problem
 
-    times, objective, failed, iterations = [], [], 0, []
-    for rdir in sorted(out.glob("*/results/*")):
-        r = read_frame_result(out, rdir.parent.parent.name, rdir.name)
-        times.append(r.time)
-        stages = json.loads(r.metadata.get("stages_json", "[]"))
-        final = [s for s in stages if s.get("max_violation", 0.0) <= 1e-3] or stages
-        terms = final[-1]["cost_terms"] if final else {}
-        objective.append(sum(v for k, v in terms.items() if "penetration" not in k))
-        iterations.append(sum(max(int(s.get("iterations", 0)), 0) for s in stages))
-        failed += int(not r.metadata.get("success", True))
-    return {"times": times, "objective": objective, "failed": failed, "iterations": iterations}
+    stage = config.stages[-1]
+    ctx = scene_context(model, config) if data.scene is not None else {}
+    ctx.update({"depth": None, "upright": True})
+    problem = stage_problem(model, fit.params, stage, data, config, ctx)
+    base = sum(problem.cost_terms(problem.x0).values())
+    t0 = time.perf_counter()
+    params, rep = solve_rounds(problem, solver, stage.max_iterations, max_rounds=1, exact_rounds=0,
+                               feasibility=config.solver.feasibility)
+    obj = sum(rep.cost_terms.values())
+    change = (obj - base) / max(abs(base), 1e-12)
+    ok = bool(rep.success) and rep.max_violation <= 10 * config.solver.feasibility and abs(change) < 0.01
+    return {"time": time.perf_counter() - t0, "success": bool(rep.success), "change": float(change),
+            "violation": float(rep.max_violation), "confirmed": ok, "status": rep.status}
+
+
+def fit_one(model, ds, rec, frame, config, scene_cache: dict, checks=("snopt", "ipopt")) -> dict:
+    from prox_drake.fit.frame import fit_frame
+    from prox_drake.fit.run import frame_data, load_scene_for
+    from prox_drake.io import read_ground_truth
+
+    scene_name = ds.scene_of(rec)
+    if scene_name not in scene_cache:
+        scene_cache[scene_name] = (ds.camera(scene_name), load_scene_for(ds, scene_name, progress=False))
+    camera, scene = scene_cache[scene_name]
+    data = frame_data(ds, rec, frame, camera, scene, config)
+    t0 = time.perf_counter()
+    fit = fit_frame(model, data, config)
+    elapsed = time.perf_counter() - t0
+    last = fit.stages[-1][1]
+    gt = read_ground_truth(ds.root / "ground_truth" / rec / f"{frame}.npz").vertices
+    v2v = float(np.linalg.norm(model.forward(fit.params).vertices - gt, axis=1).mean())
+    row = {"rec": rec, "frame": frame, "time": elapsed, "objective": float(sum(last.cost_terms.values())),
+           "violation": float(last.max_violation), "depth": None if fit.exact is None else float(fit.exact.depth),
+           "v2v": v2v, "success": bool(fit.success), "status": last.status,
+           "infeasible": "infeasible" in last.status}
+    for s in checks:
+        row[s] = cross_check(model, fit, data, config, s)
+    return row
+
+
+def summary(rows: list[dict], label: str) -> list:
+    t = np.array([r["time"] for r in rows])
+    deep = [r for r in rows if r["depth"] is not None and r["depth"] > 0.01]
+    unreported = [r for r in deep if not r["infeasible"]]
+    return [label, len(rows), f"{np.median(t):.2f}", f"{np.percentile(t, 90):.2f}", f"{t.max():.2f}",
+            f"{np.median([r['objective'] for r in rows]):.4g}", f"{max(r['violation'] for r in rows):.2g}",
+            f"{len(deep)} ({len(unreported)} not reported)", f"{1e3 * np.median([r['v2v'] for r in rows]):.0f}",
+            f"{1e3 * np.mean([r['v2v'] for r in rows]):.0f}", sum(r["success"] for r in rows)]
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--independent", type=Path, default=None, help="unpacked independent validation set")
+    p.add_argument("--synthetic-frames", type=int, default=6, help="frames per recording of bench_fit's dataset "
+                                                                  "(0: none)")
     p.add_argument("--seed", type=int, default=2026)
-    p.add_argument("--frames", default="0:11", help="frames per recording (4 recordings)")
-    p.add_argument("--rows", default="all", help="'all' or row names separated by |")
-    p.add_argument("--ipopt-frames", default="0:2",
-                   help="frames per recording for the IPOPT-alone row (~2 min per frame on 2 cores)")
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--timing", default=None, help="re-fit this row alone into a fresh folder and report its times")
-    p.add_argument("--report-only", action="store_true",
-                   help="fit nothing: tabulate the results already written (frames without one count as unfinished)")
+    p.add_argument("--limit", type=int, default=None, help="at most this many frames per recording")
+    p.add_argument("--cold", type=int, default=0, help="also fit the first K frames with SNOPT and IPOPT alone")
+    p.add_argument("--no-check", action="store_true", help="skip the SNOPT / IPOPT cross-check")
+    p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
-    root = dataset(args.seed, 20)
-    rows = list(ROWS) if args.rows == "all" else [r.strip() for r in args.rows.split("|")]
-    outdir = cache_dir("bench", f"solvers-s{args.seed}")
-    jobs = [(name, str(root), str(outdir / slug(name)), args.ipopt_frames if name == "ipopt" else args.frames)
-            for name in rows]
-    if args.timing:
-        timing_out = outdir / f"timing-{slug(args.timing)}"
-        shutil.rmtree(timing_out, ignore_errors=True)
-        jobs = [(args.timing, str(root), str(timing_out), args.frames)]
-        rows = [args.timing]
-    t0 = time.perf_counter()
-    if args.report_only:
-        skipped = {name: [] for name in rows}
-    elif len(jobs) == 1 or args.workers == 1:
-        skipped = dict(run_row(job) for job in jobs)
-    else:
-        with ProcessPoolExecutor(max_workers=args.workers) as pool:
-            skipped = dict(pool.map(run_row, jobs))
-    from prox_drake.eval.evaluation import evaluate
 
-    report = evaluate(root, {name: out for name, _, out, _ in jobs}, use_scene=True)
-    table_rows = []
-    for name, _, out, _ in jobs:
-        s = report["methods"][name]["summary"]
-        st = row_stats(Path(out))
-        t = np.asarray(st["times"])
-        table_rows.append([
-            name, s["n_frames"], f"{np.median(t):.2f}", f"{np.percentile(t, 90):.2f}",
-            f"{np.median(st['objective']):.1f}", f"{np.median(st['iterations']):.0f}", f"{s['pje']:.1f}",
-            f"{s['v2v']:.1f}", f"{s['p_v2v']:.1f}", f"{s['pen_max_mm']:.1f}", f"{100 * s['pen_deep_share']:.0f} %",
-            st["failed"], len(skipped[name]),
-        ])  # fmt: skip
-    print(f"\nSolver paths, prox mode, synthetic seed {args.seed}, frames {args.frames} of each of 4 recordings "
-          f"(ipopt: {args.ipopt_frames}); "
-          f"machine: {machine()}; {min(args.workers, len(jobs))} worker process(es); "
-          f"wall {time.perf_counter() - t0:.0f} s")
-    print(table(["solver", "frames", "median s", "p90 s", "objective (median)", "iterations (median)", "PJE",
-                 "V2V", "p.V2V", "pen. max mm", "frames >1 cm", "failures", "skipped"], table_rows))
-    for name in rows:
-        for line in sorted(set(skipped[name])):
-            print(f"  {name} skipped {line}")
+    from prox_drake.body import load_body_model
+    from prox_drake.fit.config import FitConfig, SolverConfig
+
+    model = load_body_model("anny")
+    config = FitConfig(mode="prox")
+    checks = () if args.no_check else ("snopt", "ipopt")
+    sets = []
+    if args.independent is not None:
+        sets.append(("independent", args.independent))
+    if args.synthetic_frames > 0:
+        from bench_fit import dataset
+
+        sets.append(("synthetic s%d" % args.seed, dataset(args.seed, args.synthetic_frames)))
+    results: dict = {}
+    for label, root in sets:
+        ds, todo = frames_of(root, args.limit)
+        scenes: dict = {}
+        rows = []
+        for i, (rec, frame) in enumerate(todo):
+            r = fit_one(model, ds, rec, frame, config, scenes, checks)
+            rows.append(r)
+            print(f"[{label} {i + 1}/{len(todo)}] {rec}/{frame[:24]}: {r['time']:.2f} s, V2V {1e3 * r['v2v']:.0f} mm, "
+                  f"depth {1e3 * (r['depth'] or 0):.1f} mm, {r['status'][:60]}"
+                  + "".join(f"; {s} {'ok' if r[s]['confirmed'] else 'NO'} ({100 * r[s]['change']:+.2f} %, "
+                            f"{r[s]['time']:.1f} s)" for s in checks), flush=True)
+        cold = {}
+        for solver in ("snopt", "ipopt") if args.cold else ():
+            cfg = config.with_(solver=SolverConfig(name=solver))
+            cold[solver] = [fit_one(model, ds, rec, frame, cfg, scenes, ()) for rec, frame in todo[: args.cold]]
+        results[label] = {"gn": rows, **{f"{s} cold": v for s, v in cold.items()}}
+    print(f"\nMachine: {machine()}\n")
+    headers = ["data / solver", "frames", "median s", "p90 s", "max s", "objective (median)", "worst violation",
+               "> 1 cm on the scan", "V2V median mm", "V2V mean mm", "success"]
+    lines = []
+    for label, res in results.items():
+        for solver, rows in res.items():
+            if rows:
+                lines.append(summary(rows, f"{label} / {solver}"))
+    print(table(headers, lines))
+    if checks:
+        print("\nCross-check: the last stage's program at gn's answer, solved from there")
+        crow = []
+        for label, res in results.items():
+            rows = res["gn"]
+            for s in checks:
+                conf = [r[s] for r in rows]
+                crow.append([label, s, f"{sum(c['confirmed'] for c in conf)}/{len(conf)}",
+                             f"{sum(c['success'] for c in conf)}/{len(conf)}",
+                             f"{100 * np.median([abs(c['change']) for c in conf]):.3f}",
+                             f"{100 * max(abs(c['change']) for c in conf):.2f}",
+                             f"{np.median([c['time'] for c in conf]):.2f}"])
+        print(table(["data", "solver", "confirmed", "success", "|obj change| median %", "max %", "median s"], crow))
+    if args.json is not None:
+        args.json.write_text(json.dumps(results, indent=1, default=float))
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())

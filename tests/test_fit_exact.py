@@ -126,14 +126,17 @@ def test_grid_misjudges_a_thin_slab_and_the_exact_rounds_fix_it(model, slab, cam
 
 
 def test_rows_that_cannot_be_met_are_reported_infeasible(model, camera):
-    """A seated body between a floor-wide seat and a ceiling 5 cm too low for it, only its
+    """A seated body between a room-wide seat and a ceiling 5 cm too low for it, only its
     translation free: no placement meets the rows, so the result is not a success and its
-    status gives the count, the depth on the scan and the exact rounds."""
+    status gives the count, the depth on the scan and the exact rounds.  (The slabs are far
+    wider than the body can travel and the seat reaches 1 m down: with 4 m slabs a better
+    solver slid the body off their edge and under the seat, a placement that meets the rows;
+    and the seat's top is the body's lowest point, so the gap is 5 cm short of its height.)"""
     gt = _seated(model, 0.0)
-    top = model.forward(gt).vertices[:, 2].max()
-    seat = trimesh.creation.box([4.0, 4.0, 0.45])
-    seat.apply_translation([0, 0, 0.225])
-    ceiling = trimesh.creation.box([4.0, 4.0, 0.2])
+    low, top = model.forward(gt).vertices[:, 2].min(), model.forward(gt).vertices[:, 2].max()
+    seat = trimesh.creation.box([12.0, 12.0, 1.45])
+    seat.apply_translation([0, 0, low - 1.45 / 2])
+    ceiling = trimesh.creation.box([12.0, 12.0, 0.2])
     ceiling.apply_translation([0, 0, top - 0.05 + 0.1])
     scene = _scene(trimesh.util.concatenate([seat, ceiling]), 48, 0.3)
     stage = Stage("scene", free_body=False, free_global=False, pose_prior=0.0, scene=True, gn_iterations=15)

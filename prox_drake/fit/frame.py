@@ -323,12 +323,9 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
     final = reports[-1][1] if reports else None  # the last stage's kept report
     for stage in stages[len(reports):]:
         if stage.scene and config.uses_scene and data.scene is not None and config.penetration != "off":
+            # A start inside the furniture needs no stage of its own: the solver's feasibility
+            # phase (gn.py) and the reference solvers' own restoration take the body out.
             params = scene_depth_search(model, params, data, config, ctx)
-            if max_penetration(model, params, data.scene.sdf, ctx["pen_candidates"]) > config.penetration_tolerance:
-                restore = Stage("scene entry", free_body=False, free_shape=False, scene=True, pose_prior=0.0,
-                                contact_weight=0.0, max_iterations=100, gn_iterations=30)
-                params, rep = run(params, restore, data, exact_rounds=0)
-                reports.append((restore.name, rep))
         params, rep = run(params, stage, data, polish=stage is stages[-1])
         final = rep
         polish = getattr(rep, "polish", None)

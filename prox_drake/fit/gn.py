@@ -24,16 +24,25 @@ raised tenfold, up to ``max_price``: an l1 merit is exact only with a price abov
 multipliers, which a user's constraint in other units can need.
 
 Globalisation.  A step is accepted when the l1 merit ``f + mu * violation`` decreases and, from
-an infeasible iterate, the violation does not grow (the cost cannot buy violation back); a
-rejected full step is first backtracked along the same direction (``backtracks``: value-only
-evaluations, no QP), and only when that fails is lambda raised and the QP re-solved.  lambda
-follows Nielsen's gain-ratio rule on full steps (``rho`` = actual / predicted merit decrease:
-``lambda *= max(1/3, 1 - (2 rho - 1)^3)``), doubling its growth factor on each rejection.
+an infeasible iterate, the violation does not grow (the cost cannot buy violation back).  A
+rejected full step is backtracked along the same direction (``backtracks``: value-only
+evaluations, no QP) where a QP is dear -- sequence windows, whose sparse step QPs take
+hundreds of milliseconds (``solve.solve`` sets (0.5, 0.25) there) -- and only when that fails
+is lambda raised and the QP re-solved; a frame's step QP costs about a millisecond (DAQP,
+``step_qp.py``), and the re-solved, more damped step is the better direction (measured on the
+depth known-answer test: 4.9 vs 5.0 mm, cost 79.07 vs 79.08, 46 vs 36 QPs).  lambda
+shrinks by 0.3 after an accepted full step and grows tenfold on each rejection (at most
+``retries`` in a row): a Gauss-Newton model ignores the rows' curvature (the Lagrangian's
+second-order term), so near an active curved row the step may have to shrink by orders of
+magnitude (Nielsen's doubling growth measured too slow there).
+
+A rejected full step whose rows' curvature broke them (the Maratos effect: a step along an
+active row's tangent) gets one second-order correction before lambda grows: the QP re-solved
+with each row's constant taken at the trial point.
 
 Feasibility phase.  When the iterate violates a row by more than ``feasibility`` and the step
 QP's answer leaves its linearised rows unmet at the highest price, the solver minimises
-violation first, as SNOPT's elastic
-mode and IPOPT's restoration phase do: the QP's cost model is scaled by ``restore_scale``
+violation first, as SNOPT's elastic mode and IPOPT's restoration phase do: the QP's cost model is scaled by ``restore_scale``
 (1e-3) and a step is accepted when the violation (sum over rows) decreases.  It returns to the
 normal phase once the iterate is feasible or violation stops decreasing.
 
@@ -83,8 +92,8 @@ class GNOptions:
     elastic_weight: float = 1e5
     time_limit: float | None = None
     restore_scale: float = 1e-3
-    backtracks: tuple = (0.5, 0.25)
-    retries: int = 6
+    backtracks: tuple = ()
+    retries: int = 8
     descent_tol: float = 1e-2
     max_price: float = 1e9
 
@@ -213,15 +222,16 @@ class GNView:
                 out.append((u.piece, *u.model(x)))
         return out, f, per_term
 
-    def linearise(self, x, with_jacobian=True):
-        """(rows, violation sum, worst): rows are (block, g, G, lo, hi)."""
+    def linearise(self, x, with_jacobian=True, free: float = 0.0):
+        """(rows, violation, worst): rows are (block, g, G, lo, hi); violation is the sum over
+        rows of the violation beyond ``free`` (the merit's measure), worst the largest one."""
         out, viol, worst = [], 0.0, 0.0
         for b in self.con_blocks:
             g, G = b.values(x, with_jacobian)
             lo, hi = b.bounds()
             v = np.maximum(lo - g, 0.0) + np.maximum(g - hi, 0.0)
             out.append((b, g, G, lo, hi))
-            viol += float(v.sum())
+            viol += float(np.maximum(v - free, 0.0).sum())
             worst = max(worst, float(v.max(initial=0.0)))
         return out, viol, worst
 
@@ -230,12 +240,13 @@ def _model_value(models, dx) -> float:
     return sum(float(np.sum((r + J @ dx[b.vars]) ** 2)) for b, r, J in models if len(r))
 
 
-def _linear_violation(rows, dx) -> float:
+def _linear_violation(rows, dx, free: float = 0.0) -> float:
+    """The linearised rows' violation after the step ``dx`` (beyond ``free`` per row)."""
     total = 0.0
     for b, g, G, lo, hi in rows:
         if len(g):
             v = g + G @ dx[b.vars]
-            total += float(np.sum(np.maximum(lo - v, 0.0) + np.maximum(v - hi, 0.0)))
+            total += float(np.sum(np.maximum(np.maximum(lo - v, 0.0) + np.maximum(v - hi, 0.0) - free, 0.0)))
     return total
 
 
@@ -248,10 +259,14 @@ def solve_view(view: GNView, x0, options: GNOptions = GNOptions(), damping_group
     lb, ub = view.lb, view.ub
     groups = damping_groups or [np.arange(n)]
     mu, feas = o.merit_weight, o.feasibility
+    # Violation within half the tolerance is free in the merit: at a high price, the tangent
+    # steps along active curved rows would otherwise be refused for violations the solver
+    # reports as met (worst <= feasibility).
+    free = 0.5 * feas
     x = np.clip(np.asarray(x0, float), lb, ub)
     models, f, per_term = view.evaluate(x)
-    rows, viol, worst = view.linearise(x)
-    lam, nu = 1e-3, 2.0
+    rows, viol, worst = view.linearise(x, free=free)
+    lam = 1e-3
     solver = ClarabelSolver()
     warm: dict = {}
     status, iterations = "max iterations", 0
@@ -272,10 +287,13 @@ def solve_view(view: GNView, x0, options: GNOptions = GNOptions(), damping_group
             diag = np.zeros(n)
             for b, r, J in step_models:
                 np.add.at(diag, b.vars, np.sum(J * J, axis=0))
-            dx = _qp_step(solver, step_models, rows, diag, groups, lam, lb - x, ub - x, n, elastic, warm)
+            # The QP's rows are widened by the free violation too, so the step does not spend cost
+            # on violations the merit does not count.
+            qp_rows = [(b, g, G, lo - free, hi + free) for b, g, G, lo, hi in rows]
+            dx = _qp_step(solver, step_models, qp_rows, diag, groups, lam, lb - x, ub - x, n, elastic, warm)
             qp_solves += 1
             if dx is None:
-                lam, nu, retries = lam * nu, nu * 2.0, retries + 1
+                lam, retries = lam * 10.0, retries + 1
                 continue
             if not restoring and worst > feas and _linear_violation(rows, dx) > max(feas, 0.5 * viol):
                 # The step leaves its linearised rows unmet: the cost outbids the rows' price.
@@ -289,21 +307,39 @@ def solve_view(view: GNView, x0, options: GNOptions = GNOptions(), damping_group
                     restoring, restorations = True, restorations + 1
                     continue
             if first_pred is None and not restoring:
-                first_pred = (f - _model_value(models, dx)) + mu * (viol - _linear_violation(rows, dx))
+                first_pred = (f - _model_value(models, dx)) + mu * (viol - _linear_violation(rows, dx, free))
+            def acceptable(x_try):
+                _, f_t, _ = view.evaluate(x_try, with_jacobian=False)
+                trial, v_t, _ = view.linearise(x_try, with_jacobian=False, free=free)
+                if restoring:
+                    return v_t < viol * (1.0 - 1e-6), f_t, v_t, trial
+                # merit decrease; from an infeasible iterate, never more violation
+                return (f_t + mu * v_t < f + mu * viol and (worst <= feas or v_t <= viol)), f_t, v_t, trial
+
             for alpha in (1.0, *o.backtracks):
                 x_try = np.clip(x + alpha * dx, lb, ub)
-                _, f_try, _ = view.evaluate(x_try, with_jacobian=False)
-                _, v_try, _ = view.linearise(x_try, with_jacobian=False)
-                if restoring:
-                    ok = v_try < viol * (1.0 - 1e-6)
-                else:  # merit decrease; from an infeasible iterate, never more violation
-                    ok = f_try + mu * v_try < f + mu * viol and (worst <= feas or v_try <= viol)
+                ok, f_try, v_try, trial = acceptable(x_try)
                 if ok:
                     accepted = True
                     break
+                if alpha == 1.0 and not restoring and (viol > 0 or v_try > 0):
+                    # Second-order correction (Maratos): the full step follows the rows' tangent,
+                    # their curvature breaks them; re-solve with each row's value at the trial
+                    # point (its constant shifted by g(x + dx) - g(x) - G dx) and try that step.
+                    soc_rows = [(b, gt - G @ dx[b.vars], G, lo - free, hi + free)
+                                for (b, g, G, lo, hi), (_, gt, _, _, _) in zip(rows, trial)]
+                    dx_soc = _qp_step(solver, step_models, soc_rows, diag, groups, lam, lb - x, ub - x, n, elastic,
+                                      warm)
+                    qp_solves += 1
+                    if dx_soc is not None:
+                        x_soc = np.clip(x + dx_soc, lb, ub)
+                        ok, f_s, v_s, _ = acceptable(x_soc)
+                        if ok:
+                            accepted, x_try, f_try, v_try, dx = True, x_soc, f_s, v_s, dx_soc
+                            break
             if accepted:
                 break
-            lam, nu, retries = lam * nu, nu * 2.0, retries + 1
+            lam, retries = lam * 10.0, retries + 1
         if not accepted:
             if restoring:  # violation no longer falls: back to the normal phase
                 restoring = False
@@ -315,13 +351,13 @@ def solve_view(view: GNView, x0, options: GNOptions = GNOptions(), damping_group
             status = "converged (no further descent)" if near else "no descent"
             break
         if alpha == 1.0:
-            lam, nu = max(lam * 0.3, 1e-7), 2.0
+            lam = max(lam * 0.3, 1e-7)
         lam = float(min(lam, 1e9))
         step = np.linalg.norm(x_try - x)
         df = f - f_try
         x = x_try
         models, f, per_term = view.evaluate(x)
-        rows, viol, worst = view.linearise(x)
+        rows, viol, worst = view.linearise(x, free=free)
         history.append({"cost": f, "violation": worst, "terms": per_term})
         if worst <= feas and (best is None or f < best[1]):
             best = (x.copy(), f, per_term)

@@ -54,8 +54,10 @@ def solve(problem: FitProblem, solver: str = "gn", x0: np.ndarray | None = None,
     x0 = problem.x0 if x0 is None else np.asarray(x0, float)
     if solver == "gn" or solver in POLISH:
         groups = list(problem.index) if problem.T > 1 else None
-        report = solve_view(GNView.of(problem), x0, GNOptions(max_iterations=iterations, feasibility=feasibility,
-                                                              time_limit=time_limit, ftol=ftol), damping_groups=groups)
+        # Windows backtrack a rejected step before re-solving their (dear, sparse) step QP.
+        opts = GNOptions(max_iterations=iterations, feasibility=feasibility, time_limit=time_limit, ftol=ftol,
+                         backtracks=(0.5, 0.25) if problem.T > 1 else ())
+        report = solve_view(GNView.of(problem), x0, opts, damping_groups=groups)
         report = _tally(problem, report, feasibility)
         if solver in POLISH:
             remaining = None if time_limit is None else max(time_limit - report.time, 0.1)
