@@ -40,6 +40,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _util import machine, table  # noqa: E402
 
 
+# IPOPT started at gn's answer: a warm start (small barrier, little push off the bounds), so it
+# checks that point instead of first walking into the interior.
+IPOPT_WARM = {"ipopt": {"warm_start_init_point": "yes", "mu_init": 1e-6, "bound_push": 1e-8,
+                        "warm_start_bound_push": 1e-8, "warm_start_mult_bound_push": 1e-8}}
+
+
 def frames_of(root: Path, limit: int | None):
     from prox_drake.io import ProxDataset
 
@@ -53,7 +59,7 @@ def frames_of(root: Path, limit: int | None):
     return ds, out
 
 
-def cross_check(model, fit, data, config, solver: str) -> dict:
+def cross_check(model, fit, data, config, solver: str, options: dict | None = None) -> dict:
     """The last stage's program at gn's answer, solved by ``solver`` from there."""
     from prox_drake.fit.core import solve_rounds
     from prox_drake.fit.frame import scene_context, stage_problem
@@ -65,7 +71,7 @@ def cross_check(model, fit, data, config, solver: str) -> dict:
     base = sum(problem.cost_terms(problem.x0).values())
     t0 = time.perf_counter()
     params, rep = solve_rounds(problem, solver, stage.max_iterations, max_rounds=1, exact_rounds=0,
-                               feasibility=config.solver.feasibility)
+                               feasibility=config.solver.feasibility, options=options)
     obj = sum(rep.cost_terms.values())
     change = (obj - base) / max(abs(base), 1e-12)
     ok = bool(rep.success) and rep.max_violation <= 10 * config.solver.feasibility and abs(change) < 0.01
@@ -73,7 +79,7 @@ def cross_check(model, fit, data, config, solver: str) -> dict:
             "violation": float(rep.max_violation), "confirmed": ok, "status": rep.status}
 
 
-def fit_one(model, ds, rec, frame, config, scene_cache: dict, checks=("snopt", "ipopt")) -> dict:
+def fit_one(model, ds, rec, frame, config, scene_cache: dict, checks=("snopt", "ipopt"), check_options=None) -> dict:
     from prox_drake.fit.frame import fit_frame
     from prox_drake.fit.run import frame_data, load_scene_for
     from prox_drake.io import read_ground_truth
@@ -94,7 +100,7 @@ def fit_one(model, ds, rec, frame, config, scene_cache: dict, checks=("snopt", "
            "v2v": v2v, "success": bool(fit.success), "status": last.status,
            "infeasible": "infeasible" in last.status}
     for s in checks:
-        row[s] = cross_check(model, fit, data, config, s)
+        row[s] = cross_check(model, fit, data, config, s, (check_options or {}).get(s))
     return row
 
 
@@ -117,6 +123,7 @@ def main(argv=None) -> int:
     p.add_argument("--limit", type=int, default=None, help="at most this many frames per recording")
     p.add_argument("--cold", type=int, default=0, help="also fit the first K frames with SNOPT and IPOPT alone")
     p.add_argument("--no-check", action="store_true", help="skip the SNOPT / IPOPT cross-check")
+    p.add_argument("--ipopt-every", type=int, default=1, help="cross-check with IPOPT every K-th frame only")
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
 
@@ -139,12 +146,13 @@ def main(argv=None) -> int:
         scenes: dict = {}
         rows = []
         for i, (rec, frame) in enumerate(todo):
-            r = fit_one(model, ds, rec, frame, config, scenes, checks)
+            use = tuple(c for c in checks if c != "ipopt" or i % args.ipopt_every == 0)
+            r = fit_one(model, ds, rec, frame, config, scenes, use, IPOPT_WARM)
             rows.append(r)
             print(f"[{label} {i + 1}/{len(todo)}] {rec}/{frame[:24]}: {r['time']:.2f} s, V2V {1e3 * r['v2v']:.0f} mm, "
                   f"depth {1e3 * (r['depth'] or 0):.1f} mm, {r['status'][:60]}"
                   + "".join(f"; {s} {'ok' if r[s]['confirmed'] else 'NO'} ({100 * r[s]['change']:+.2f} %, "
-                            f"{r[s]['time']:.1f} s)" for s in checks), flush=True)
+                            f"{r[s]['time']:.1f} s)" for s in use), flush=True)
         cold = {}
         for solver in ("snopt", "ipopt") if args.cold else ():
             cfg = config.with_(solver=SolverConfig(name=solver))
@@ -165,7 +173,7 @@ def main(argv=None) -> int:
         for label, res in results.items():
             rows = res["gn"]
             for s in checks:
-                conf = [r[s] for r in rows]
+                conf = [r[s] for r in rows if s in r]
                 crow.append([label, s, f"{sum(c['confirmed'] for c in conf)}/{len(conf)}",
                              f"{sum(c['success'] for c in conf)}/{len(conf)}",
                              f"{100 * np.median([abs(c['change']) for c in conf]):.3f}",

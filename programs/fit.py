@@ -71,8 +71,8 @@ def parse_args(argv=None):
                    help="refit frames that failed in an earlier run, and results whose solver did not succeed")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--sequence", action="store_true",
-                   help="fit each recording as a sequence (windows solved by Gauss-Newton; --solver then picks "
-                        "the solver of the per-frame tracking that initialises them)")
+                   help="fit each recording as a sequence (windows and the per-frame tracking that seeds them are "
+                        "solved by --solver: one program per window)")
     p.add_argument("--window", type=int, default=30, help="--sequence: window length in frames")
     p.add_argument("--overlap", type=int, default=10, help="--sequence: frames shared by neighbouring windows")
     p.add_argument("--fps", type=float, default=30.0,

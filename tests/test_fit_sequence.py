@@ -438,6 +438,23 @@ def test_fit_program_sequence_flag(model, walk, tmp_path):
     assert bad.returncode == 2 and "track_candidates" in bad.stderr and "Traceback" not in bad.stderr
 
 
+def test_fit_program_sequence_solver_solves_the_windows(model, walk, tmp_path):
+    """``fit.py --sequence --solver ipopt``: the window programs are solved by IPOPT (each
+    frame's result names the window's solver)."""
+    ds, rec, frames = walk["ds"], walk["rec"], walk["frames"]
+    init_dir = tmp_path / "init"
+    _write_init(model, init_dir, rec, frames[:3], walk["init"][:3])
+    out = tmp_path / "out"
+    cmd = [sys.executable, str(REPO / "programs" / "fit.py"), "--dataset", str(ds.root), "--recording", rec,
+           "--solver", "ipopt", "--sequence", "--frames", "0:3", "--window", "3", "--init-results", str(init_dir),
+           "--track-candidates", "none", "--out", str(out), "--quiet"]
+    run = subprocess.run(cmd, capture_output=True, text=True)
+    assert run.returncode in (0, 1), run.stderr
+    for f in frames[:3]:
+        stages = json.loads(read_frame_result(out, rec, f).metadata["stages_json"])
+        assert stages[0]["solver"] == "ipopt" and stages[0]["stage"].startswith("sequence window")
+
+
 # ----------------------------------------------------------------------------- time in seconds
 def _former(cfg):
     """The former per-frame units: the weights per frame^-4 / frame^-2, the flip jump in m per

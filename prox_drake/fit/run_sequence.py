@@ -120,7 +120,7 @@ def _to_result(model: BodyModel, params: BodyParams, report, window: tuple[int, 
                seconds: float, camera=None, frame: int | None = None) -> FrameResult:
     """One frame's result of a window (``frame``: its index in the window, for the exact check
     on the scan, ``report.scan``)."""
-    check = (report.scan or {}).get(frame)
+    check = (getattr(report, "scan", None) or {}).get(frame)
     out = model.forward(params)
     stage = {"stage": f"sequence window {window[0]}:{window[1]}", "solver": report.solver, "status": report.status,
              "success": bool(report.success), "iterations": report.iterations, "time": report.time,
