@@ -11,8 +11,8 @@ Per frame:
 
 * the whole fit's wall time, its last stage's objective and worst violation, its deepest
   penetration on the scan (``FrameFit.exact``) and V2V to the ground truth;
-* the cross-check: the last stage's program, rebuilt at gn's answer (same terms, same rows),
-  solved by SNOPT and by IPOPT started there (``solve_rounds``, one round).  gn's answer is
+* the cross-check: the last stage's program (``FrameFit.problem``: the object gn solved, its
+  rows as its last round placed them), solved by SNOPT and by IPOPT started at gn's answer.  gn's answer is
   *confirmed* when the reference solver reports success, ends feasible (<= 10 x the
   feasibility tolerance) and changes the objective by less than 1 %;
 * with ``--cold K``, the first K frames are also fitted by SNOPT and IPOPT alone (every
@@ -60,22 +60,19 @@ def frames_of(root: Path, limit: int | None):
 
 
 def cross_check(model, fit, data, config, solver: str, options: dict | None = None) -> dict:
-    """The last stage's program at gn's answer, solved by ``solver`` from there."""
-    from prox_drake.fit.core import solve_rounds
-    from prox_drake.fit.frame import scene_context, stage_problem
+    """The last stage's program (``fit.problem``: the same object gn solved, its rows as the last
+    round placed them) solved by ``solver`` from gn's answer."""
+    from prox_drake.fit.solve import solve
 
-    stage = config.stages[-1]
-    ctx = scene_context(model, config) if data.scene is not None else {}
-    ctx.update({"depth": None, "upright": True})
-    problem = stage_problem(model, fit.params, stage, data, config, ctx)
-    base = sum(problem.cost_terms(problem.x0).values())
-    t0 = time.perf_counter()
-    params, rep = solve_rounds(problem, solver, stage.max_iterations, max_rounds=1, exact_rounds=0,
-                               feasibility=config.solver.feasibility, options=options)
+    problem = fit.problem
+    x0 = problem.pack([fit.params])
+    base = sum(problem.cost_terms(x0).values())
+    rep = solve(problem, solver, x0=x0, iterations=config.stages[-1].max_iterations,
+                feasibility=config.solver.feasibility, options=options)
     obj = sum(rep.cost_terms.values())
     change = (obj - base) / max(abs(base), 1e-12)
     ok = bool(rep.success) and rep.max_violation <= 10 * config.solver.feasibility and abs(change) < 0.01
-    return {"time": time.perf_counter() - t0, "success": bool(rep.success), "change": float(change),
+    return {"time": rep.time, "success": bool(rep.success), "change": float(change),
             "violation": float(rep.max_violation), "confirmed": ok, "status": rep.status}
 
 

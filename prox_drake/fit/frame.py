@@ -64,6 +64,8 @@ class FrameFit:
         last stage is feasible, and (scene modes with ``exact_check``) no skin vertex is deeper
         than ``exact_limit`` inside the scan; orientation: which initial orientation won;
         exact: the final answer checked on the scan (``ScanCheck``), None without a scene.
+        problem: the last stage's ``FitProblem`` (its rows as the last round placed them), to
+            re-solve or inspect: ``solve.solve(fit.problem, "snopt", x0=fit.problem.pack([fit.params]))``.
     """
 
     params: BodyParams
@@ -72,6 +74,7 @@ class FrameFit:
     success: bool = False
     orientation: str = "front"
     exact: "ScanCheck | None" = None
+    problem: object = None
 
     @property
     def iterations(self) -> int:
@@ -334,7 +337,9 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
         else:  # Gauss-Newton's answer and the reference solver's, each reported (the kept one is ``rep``)
             other = POLISH[config.solver.name]
             reports += [(stage.name, polish["gn"]), (f"{stage.name} polish ({other})", polish[other])]
-    fit = FrameFit(params=params, stages=reports, orientation=label)
+    fit = FrameFit(params=params, stages=reports, orientation=label, problem=getattr(final, "problem", None))
+    for _, r in reports:
+        r.problem = None
     # A polish that stopped at its iteration limit still leaves a feasible, improved point.
     fit.success = (all(r.success for n, r in reports if "polish" not in n)
                    and final.max_violation <= config.solver.feasibility * 10)
@@ -376,4 +381,5 @@ def _run_stage(model, params, stage: Stage, data: FrameData, config: FitConfig, 
     out, report = solve_rounds(problem, name, iterations, max_rounds, exact_rounds,
                                time_limit=min(limits) if limits else None, feasibility=config.solver.feasibility,
                                options=dict(config.solver.options), polish_iterations=config.solver.polish_iterations)
+    report.problem = problem  # fit_frame keeps the last stage's (FrameFit.problem) and drops the others
     return out[0], report

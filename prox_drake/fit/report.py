@@ -39,6 +39,7 @@ class SolveReport:
     history: list = field(default_factory=list)
     scan: object = None
     qp_solves: int = 0
+    problem: object = None
 
     def compact_history(self) -> dict | None:
         """``{"cost": [...], "violation": [...]}`` per iteration (4 / 3 significant digits, for
