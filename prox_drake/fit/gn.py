@@ -48,8 +48,7 @@ normal phase once the iterate is feasible or violation stops decreasing.
 
 Ends: "converged" (after an accepted step the worst violation is at most ``feasibility`` and
 either the cost decrease is at most ``ftol`` times the cost or the step at most ``xtol`` times
-``1 + |x|``; when the damping was heavy, confirmed by a lightly damped step's model: if that
-one still promises more than 10 ``ftol``, the solve goes on from light damping), "converged (no further descent)" (feasible, no acceptable step, and the least
+``1 + |x|``), "converged (no further descent)" (feasible, no acceptable step, and the least
 damped step's model promised at most ``descent_tol`` (1 %) of the cost: the piecewise terms --
 depth correspondences, GMoF and contact masks -- decide there), "no descent" (no acceptable
 step after ``retries`` damping increases otherwise),
@@ -78,7 +77,6 @@ from prox_drake.fit.report import SolveReport
 STALL_WINDOW, STALL_TOLERANCE = 5, 1e-3  # "stalled": the merit fell < 0.1 % over 5 accepted steps
 DENSE_LIMIT = 400  # up to this many variables the step QP gets one dense Hessian
 MERIT_WEIGHT = 1e5  # price of constraint violation in the merit function (cost + weight * violation)
-LAM_CONFIRM = 1e-3  # damping above which a "converged" verdict is checked with a lightly damped step
 FD_HESSIAN_LIMIT = 60  # a user's generic cost over more variables gets no Hessian (gradient + damping)
 
 
@@ -275,7 +273,7 @@ def solve_view(view: GNView, x0, options: GNOptions = GNOptions(), damping_group
     trail = [(f, viol)]  # cost and violation after each accepted step (the stall test)
     history = [{"cost": f, "violation": worst, "terms": per_term}]
     best = (x.copy(), f, per_term) if worst <= feas else None
-    restoring, restorations, qp_solves, confirmations = False, 0, 0, 0
+    restoring, restorations, qp_solves = False, 0, 0
     elastic = o.elastic_weight
     for iterations in range(1, o.max_iterations + 1):
         if o.time_limit is not None and time.perf_counter() - t0 > o.time_limit:
@@ -370,19 +368,6 @@ def solve_view(view: GNView, x0, options: GNOptions = GNOptions(), damping_group
                 restoring = False
             continue
         if worst <= feas and (0.0 <= df <= o.ftol * max(f, 1e-12) or step <= o.xtol * (1.0 + np.linalg.norm(x))):
-            if lam > LAM_CONFIRM and confirmations < 3:
-                # A small decrease under heavy damping is a short step, not an optimum: ask the
-                # lightly damped model (one more QP); it converges only if that one agrees.
-                diag = np.zeros(n)
-                for b, r, J in models:
-                    np.add.at(diag, b.vars, np.sum(J * J, axis=0))
-                qp_rows = [(b, g, G, lo - free, hi + free) for b, g, G, lo, hi in rows]
-                dx0 = _qp_step(solver, models, qp_rows, diag, groups, LAM_CONFIRM, lb - x, ub - x, n, elastic, warm)
-                qp_solves += 1
-                confirmations += 1
-                if dx0 is not None and f - _model_value(models, dx0) > 10 * o.ftol * max(f, 1e-12):
-                    lam = LAM_CONFIRM
-                    continue
             status = "converged"
             break
         trail.append((f, viol))
