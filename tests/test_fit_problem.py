@@ -89,6 +89,16 @@ def test_sqp_solves_a_plain_drake_program_through_its_bindings():
         np.testing.assert_allclose(other.x, rep.x, atol=1e-4)
 
 
+@pytest.mark.parametrize("solver", ["gn", "snopt", "ipopt"])
+def test_a_spent_budget_returns_the_start_for_every_solver(solver):
+    prog = MathematicalProgram()
+    x = prog.NewContinuousVariables(2, "x")
+    prog.AddCost(lambda z: (z[0] - 2.0) ** 2 + (z[1] - 2.0) ** 2, x)
+    rep = solve(ProgramProblem(prog), solver, x0=np.array([0.5, 0.5]), time_limit=0.0)
+    assert rep.status.startswith("time limit") and not rep.success
+    np.testing.assert_allclose(rep.x, [0.5, 0.5])
+
+
 def test_time_limit_returns_the_best_feasible_iterate():
     rep = solve_blocks([_Data()], [_Disc()], np.full(2, -5.0), np.full(2, 5.0), np.array([0.1, 0.1]),
                        time_limit=0.0)

@@ -52,6 +52,11 @@ def solve(problem: FitProblem, solver: str = "gn", x0: np.ndarray | None = None,
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     x0 = problem.x0 if x0 is None else np.asarray(x0, float)
+    if time_limit is not None and time_limit <= 0.0:  # the budget is spent: the start, reported as such
+        x = np.clip(x0, problem.lb, problem.ub)
+        return _tally(problem, SolveReport(x=x, success=False, status="time limit (no time left)", solver=solver,
+                                           iterations=0, time=0.0, cost_terms={}, max_violation=0.0, violated=[]),
+                      feasibility)
     if solver == "gn" or solver in POLISH:
         groups = list(problem.index) if problem.T > 1 else None
         # Windows backtrack a rejected step before re-solving their (dear, sparse) step QP.
