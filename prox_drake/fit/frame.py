@@ -244,7 +244,7 @@ def _lying_head_direction(kp, cam: Camera, depth: float, up: np.ndarray, max_til
 
 
 
-# ----------------------------------------------------------------------------- scene entry
+# ----------------------------------------------------------------------------- depth from the scene
 def scene_depth_search(model, params, data: FrameData, config: FitConfig, ctx: dict,
                        scales=np.linspace(0.75, 1.3, 23)) -> BodyParams:
     """Slide the body along the camera ray through its root to the depth the scene supports.
