@@ -156,13 +156,12 @@ def test_formats_fit_like_body25(datasets, model, body25_fits, fmt):
     print(f"\n{fmt}: V2V to the BODY_25 fit {', '.join(f'{e:.1f}' for e in v2v)} mm")
     if fmt in ("body25b", "coco_wholebody"):  # every BODY_25 point but the two midpoints
         assert max(v2v) < 15.0
-    elif fmt == "coco17":  # no feet: the depth along the ray moves (module docstring)
+    else:  # no feet (and for MPII no face): the depth along the ray moves (module docstring)
         assert max(v2v) < 200.0
-    else:
-        # MPII-16 (no face, no feet): in rgb mode its own objective has its optimum 0.3 m along
-        # the camera ray from the BODY_25 fit on the seated frame (measured: the MPII terms cost
-        # 477 at its fit, 534 at the BODY_25 fit's parameters), so the property is the
-        # solver's: it ends no costlier on its own terms than the BODY_25 answer would be.
+    if fmt == "mpii16":
+        # And the solver's property: on its own terms the MPII-16 fit is no costlier than the
+        # BODY_25 answer would be (in rgb mode MPII's objective can have its optimum tenths of a
+        # metre along the camera ray from the BODY_25 fit: measured once 477 vs 534).
         for frame in body25_fits:
             own, ref_params = _fit(model, sets[fmt], rec, frame, landmarks=False)[1], _fit(model, sets["body25"], rec, frame)[1]
             camera = sets[fmt].camera(sets[fmt].scene_of(rec))
