@@ -41,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _util import machine, table  # noqa: E402
 
-from prox_drake.fit.step_qp import BIG, elastic_objective, slack_form  # noqa: E402
+from prox_drake.fit.step_qp import BIG, add_elastic_rows, elastic_objective, slack_form  # noqa: E402
 
 
 # ----------------------------------------------------------------------------- problems
@@ -206,12 +206,7 @@ def _drake_prog(qp):
         prog.AddQuadraticCost(H, qp["q"], dx, is_convex=True)
     prog.AddBoundingBoxConstraint(fin(qp["dlo"]), fin(qp["dhi"]), dx)
     if qp["A"].shape[0]:
-        S, cs = slack_form(qp["A"], qp["lo"], qp["hi"], qp["price"])
-        s = prog.NewContinuousVariables(S.shape[1], "s")
-        prog.AddBoundingBoxConstraint(0.0, BIG, s)
-        prog.AddLinearCost(cs, s)
-        prog.AddLinearConstraint(sp.hstack([sp.csc_matrix(qp["A"]), S], format="csc"), fin(qp["lo"]), fin(qp["hi"]),
-                                 np.concatenate([dx, s]))
+        add_elastic_rows(prog, dx, qp["A"], qp["lo"], qp["hi"], qp["price"])
     return prog, dx
 
 

@@ -65,11 +65,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
-import scipy.sparse as sp
 from pydrake.solvers import BoundingBoxConstraint, ClarabelSolver, LinearConstraint, LinearCost, MathematicalProgram, \
     QuadraticCost
 
-from prox_drake.fit.step_qp import solve_step_qp
+from prox_drake.fit.step_qp import BIG, add_elastic_rows, solve_step_qp
 from prox_drake.fit.hessian import row_blocks
 from prox_drake.fit.problem import eval_with_gradient
 from prox_drake.fit.report import SolveReport
@@ -126,12 +125,12 @@ class _UserCost:
         self.name = binding.evaluator().get_description() or "user cost"
         self.piece = _Piece(self.vars, self.name)
         ev = binding.evaluator()
-        if isinstance(ev, QuadraticCost):
-            self.kind, self.H = "quadratic", np.asarray(ev.Q(), float)
+        if isinstance(ev, QuadraticCost):  # exact Hessians; a generic cost's is estimated per step
+            self.H = np.asarray(ev.Q(), float)
         elif isinstance(ev, LinearCost):
-            self.kind, self.H = "linear", np.zeros((len(self.vars), len(self.vars)))
+            self.H = np.zeros((len(self.vars), len(self.vars)))
         else:
-            self.kind, self.H = "generic", None
+            self.H = None
 
     def value(self, x: np.ndarray) -> float:
         return float(np.sum(self.prog.EvalBinding(self.binding, x)))
@@ -236,6 +235,14 @@ class GNView:
         return out, viol, worst
 
 
+def _column_norms(models, n: int) -> np.ndarray:
+    """(n,) ``diag(J^T J)`` of the models' stacked Jacobian (Marquardt's damping scale)."""
+    diag = np.zeros(n)
+    for b, r, J in models:
+        np.add.at(diag, b.vars, np.sum(J * J, axis=0))
+    return diag
+
+
 def _model_value(models, dx) -> float:
     return sum(float(np.sum((r + J @ dx[b.vars]) ** 2)) for b, r, J in models if len(r))
 
@@ -280,13 +287,12 @@ def solve_view(view: GNView, x0, options: GNOptions = GNOptions(), damping_group
             status, iterations = "time limit", iterations - 1
             break
         accepted, alpha, retries, first_pred = False, 1.0, 0, None
+        diag_normal = _column_norms(models, n)  # Marquardt's scaling: the iterate's, not each retry's
         while retries < o.retries:
             scale = o.restore_scale if restoring else 1.0
             step_models = models if scale == 1.0 else [(b, np.sqrt(scale) * r, np.sqrt(scale) * J)
                                                        for b, r, J in models]
-            diag = np.zeros(n)
-            for b, r, J in step_models:
-                np.add.at(diag, b.vars, np.sum(J * J, axis=0))
+            diag = diag_normal if scale == 1.0 else _column_norms(step_models, n)
             # The QP's rows are widened by the free violation too, so the step does not spend cost
             # on violations the merit does not count.
             qp_rows = [(b, g, G, lo - free, hi + free) for b, g, G, lo, hi in rows]
@@ -390,8 +396,7 @@ def solve_view(view: GNView, x0, options: GNOptions = GNOptions(), damping_group
         status = f"{status}; {restorations} feasibility phases"
     rep = SolveReport(x=x, success=status.startswith("converged") and worst <= feas, status=status, solver="gn",
                       iterations=iterations, time=time.perf_counter() - t0, cost_terms=per_term,
-                      max_violation=worst, violated=[], history=history)
-    rep.qp_solves = qp_solves
+                      max_violation=worst, violated=[], history=history, qp_solves=qp_solves)
     return rep
 
 
@@ -401,7 +406,7 @@ def solve_blocks(cost_blocks, con_blocks, lb, ub, x0, damping_groups=None, callb
 
 
 def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight, warm=None):
-    """Solve the step QP as a Drake MathematicalProgram; None if the QP failed.
+    """Solve the step QP; None if the QP failed.
 
     Single frames (n <= DENSE_LIMIT) go to ``step_qp.solve_step_qp`` (one dense Hessian, the
     slacks eliminated: DAQP, then the numpy active-set solver, then Clarabel; chosen by
@@ -420,41 +425,22 @@ def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight
                 np.add.at(q, b.vars, 2.0 * J.T @ r)
         for g in groups:
             H[g, g] += 2.0 * lam * np.maximum(diag[g], floor)
-        free = _dense_step(H, q, cons, dlo, dhi, n, elastic_weight, warm)
-        if free is not None:
-            return free
+        return _dense_step(H, q, cons, dlo, dhi, n, elastic_weight, warm)
     prog = MathematicalProgram()
     dx = prog.NewContinuousVariables(n, "dx")
-    if n <= DENSE_LIMIT:
-        prog.AddQuadraticCost(H, q, dx, is_convex=True).evaluator().set_description("GN model (damped)")
-    else:
-        # Sequence windows: the blocks and the Marquardt damping summed into one binding per
-        # frame (its own variables, later frames it couples with, the shared shape); the same
-        # QP as one binding per block (hessian.py).
-        for Q, q_blk, v, owner in row_blocks(costs, groups, n, 2.0 * lam * np.maximum(diag, floor)):
-            prog.AddQuadraticCost(Q, q_blk, dx[v], is_convex=True).evaluator().set_description(
-                f"GN model, variable group {owner}")
-    prog.AddBoundingBoxConstraint(np.where(np.isfinite(dlo), dlo, -1e20), np.where(np.isfinite(dhi), dhi, 1e20),
+    # Sequence windows: the blocks and the Marquardt damping summed into one binding per frame
+    # (its own variables, later frames it couples with, the shared shape); the same QP as one
+    # binding per block (hessian.py).
+    for Q, q_blk, v, owner in row_blocks(costs, groups, n, 2.0 * lam * np.maximum(diag, floor)):
+        prog.AddQuadraticCost(Q, q_blk, dx[v], is_convex=True).evaluator().set_description(
+            f"GN model, variable group {owner}")
+    prog.AddBoundingBoxConstraint(np.where(np.isfinite(dlo), dlo, -BIG), np.where(np.isfinite(dhi), dhi, BIG),
                                   dx).evaluator().set_description("step bounds (joint and shape limits)")
     for b, g, G, lo, hi in cons:
-        if len(g) == 0:
-            continue
-        m = len(g)
-        clo = np.where(np.isfinite(lo), lo - g, -1e20)
-        chi = np.where(np.isfinite(hi), hi - g, 1e20)
-        # Elastic rows: lo - g <= G dx + s_lo - s_hi <= hi - g with s >= 0 at an l1 price, so the
-        # QP stays feasible when the linearisation cannot satisfy every row; the merit drives s
-        # to 0.  One slack per finite side, assembled sparse (the identity blocks are large).
-        lo_rows, hi_rows = np.flatnonzero(np.isfinite(lo)), np.flatnonzero(np.isfinite(hi))
-        k = len(lo_rows) + len(hi_rows)
-        s = prog.NewContinuousVariables(k, "s")
-        prog.AddBoundingBoxConstraint(0.0, 1e20, s).evaluator().set_description(f"{b.name} slacks >= 0")
-        prog.AddLinearCost(np.full(k, elastic_weight), s).evaluator().set_description(f"{b.name} slack price")
-        S = sp.csc_matrix((np.concatenate([np.ones(len(lo_rows)), -np.ones(len(hi_rows))]),
-                           (np.concatenate([lo_rows, hi_rows]), np.arange(k))), shape=(m, k))
-        A = sp.hstack([sp.csc_matrix(G), S], format="csc")
-        prog.AddLinearConstraint(A, clo, chi, np.concatenate([dx[b.vars], s])).evaluator().set_description(
-            f"{b.name} (linearised, elastic)")
+        # Elastic rows (an l1 price on their violation, as SNOPT's elastic mode), so the QP stays
+        # feasible when the linearisation cannot satisfy every row; the merit drives it to 0.
+        if len(g):
+            add_elastic_rows(prog, dx[b.vars], G, lo - g, hi - g, elastic_weight, name=b.name)
     result = solver.Solve(prog)
     if not result.is_success():
         return None
@@ -464,7 +450,7 @@ def _qp_step(solver, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weight
 def _dense_step(H, q, cons, dlo, dhi, n, elastic_weight, warm=None):
     """The single-frame elastic step QP (rows priced at ``elastic_weight``) by ``step_qp``:
     DAQP with the rows hard when their multipliers stay within the price, else the numpy
-    active-set solver and Clarabel; None when all decline (then ``_qp_step``'s Clarabel)."""
+    active-set solver, else Clarabel; None when all decline."""
     rows = [(b, g, G, lo, hi) for b, g, G, lo, hi in cons if len(g)]
     m = sum(len(g) for _, g, _, _, _ in rows)
     A = np.zeros((m, n))

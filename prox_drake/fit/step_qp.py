@@ -46,6 +46,19 @@ def slack_form(A, lo, hi, price: float):
     return S, np.full(k, float(price))
 
 
+def add_elastic_rows(prog, dx, A, lo, hi, price: float, name: str = "rows"):
+    """Add the elastic rows ``lo <= A dx + S s <= hi`` (``slack_form``: ``s >= 0`` priced
+    ``price``) to a Drake program over the step variables ``dx``; sides at +-inf stay free.
+    Bindings are named after ``name`` (slacks, their price, the linearised rows)."""
+    S, cs = slack_form(A, lo, hi, price)
+    s = prog.NewContinuousVariables(S.shape[1], "s")
+    prog.AddBoundingBoxConstraint(0.0, BIG, s).evaluator().set_description(f"{name} slacks >= 0")
+    prog.AddLinearCost(cs, s).evaluator().set_description(f"{name} slack price")
+    prog.AddLinearConstraint(sp.hstack([sp.csc_matrix(A), S], format="csc"), np.where(np.isfinite(lo), lo, -BIG),
+                             np.where(np.isfinite(hi), hi, BIG), np.concatenate([dx, s])).evaluator().set_description(
+        f"{name} (linearised, elastic)")
+
+
 def elastic_objective(H, q, A, lo, hi, price: float, dx) -> float:
     """``0.5 dx'H dx + q'dx + price * sum viol(A dx)`` (the QP's objective, slacks eliminated)."""
     v = A @ dx
@@ -88,16 +101,8 @@ def _clarabel(H, q, A, lo, hi, dlo, dhi, price, tight: bool = False, sparse_H=No
     dx = prog.NewContinuousVariables(n, "dx")
     prog.AddQuadraticCost(H if sparse_H is None else sparse_H.toarray(), q, dx, is_convex=True)
     prog.AddBoundingBoxConstraint(np.where(np.isfinite(dlo), dlo, -BIG), np.where(np.isfinite(dhi), dhi, BIG), dx)
-    m = A.shape[0]
-    if m:
-        S, cs = slack_form(A, lo, hi, price)
-        k = S.shape[1]
-        s = prog.NewContinuousVariables(k, "s")
-        prog.AddBoundingBoxConstraint(0.0, BIG, s)
-        prog.AddLinearCost(cs, s)
-        M = sp.hstack([sp.csc_matrix(A), S], format="csc")
-        prog.AddLinearConstraint(M, np.where(np.isfinite(lo), lo, -BIG), np.where(np.isfinite(hi), hi, BIG),
-                                 np.concatenate([dx, s]))
+    if A.shape[0]:
+        add_elastic_rows(prog, dx, A, lo, hi, price)
     options = SolverOptions()
     if tight:
         for key in ("tol_gap_abs", "tol_gap_rel", "tol_feas", "tol_ktratio"):
@@ -165,11 +170,6 @@ def solve_step_qp_sparse(H, q, A, lo, hi, dlo, dhi, elastic_price: float) -> np.
     add_sparse_quadratic_cost(prog, H, np.asarray(q, float), dx)
     prog.AddBoundingBoxConstraint(np.where(np.isfinite(dlo), dlo, -BIG), np.where(np.isfinite(dhi), dhi, BIG), dx)
     if A.shape[0]:
-        S, cs = slack_form(A, lo, hi, elastic_price)
-        s = prog.NewContinuousVariables(S.shape[1], "s")
-        prog.AddBoundingBoxConstraint(0.0, BIG, s)
-        prog.AddLinearCost(cs, s)
-        prog.AddLinearConstraint(sp.hstack([A, S], format="csc"), np.where(np.isfinite(lo), lo, -BIG),
-                                 np.where(np.isfinite(hi), hi, BIG), np.concatenate([dx, s]))
+        add_elastic_rows(prog, dx, A, lo, hi, elastic_price)
     result = ClarabelSolver().Solve(prog)
     return result.GetSolution(dx) if result.is_success() else None
