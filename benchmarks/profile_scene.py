@@ -3,7 +3,7 @@ r"""Where a prox-mode frame's time goes (issue #17 item 3 A), and the step QPs i
 Runs ``programs/fit.py`` in this process with the library instrumented by monkeypatching (the
 library is unchanged): per stage (``frame._run_stage``) wall time, active-set rounds, Gauss-Newton
 iterations; per step QP (``gn._qp_step``) its size (variables, linearised rows), wall time and
-which solver answered (dense active set or Clarabel), and how many step QPs each Gauss-Newton
+whether the frame step QP (``step_qp``: DAQP, dense active set, Clarabel) answered, and how many step QPs each Gauss-Newton
 iteration solved (damping retries re-solve the QP); timers around SDF-grid queries, exact
 scan queries, body evaluation (forward / Jacobians), the exact scan checks and
 ``scene_depth_search``.  ``--dump DIR`` writes every step QP the dense path saw as
@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 TIMERS: dict[str, list] = defaultdict(lambda: [0, 0.0])  # name -> [calls, seconds]
 STAGE: list = ["-"]
 QPS: list[dict] = []  # one record per _qp_step call
-ITERS: list[dict] = []  # per Gauss-Newton solve_blocks call: qp calls, iterations
+ITERS: list[dict] = []  # per Gauss-Newton solve (solve_view): qp calls, iterations
 
 
 def timed(owner, attr, name):
@@ -90,8 +90,9 @@ def dump_window(path, costs, cons, diag, groups, lam, dlo, dhi, n, elastic_weigh
 
 def install(dump: Path | None, tag: str):
     from prox_drake.body.model import BodyModel
+    from prox_drake.fit import active_set, gn
     from prox_drake.fit import frame as F
-    from prox_drake.fit import gn
+    from prox_drake.fit import solve as solve_module
     from prox_drake.scene.sdf import SDFGrid
     from prox_drake.scene.sign import PseudoNormalSDF
 
@@ -99,10 +100,10 @@ def install(dump: Path | None, tag: str):
     timed(PseudoNormalSDF, "query", "exact scan query")
     timed(BodyModel, "evaluate", "body evaluate (points, Jacobians)")
     timed(BodyModel, "forward", "body forward (vertices)")
-    timed(F, "scan_check", "exact scan check")
+    timed(active_set, "scan_check", "exact scan check")
     timed(F, "scene_depth_search", "scene_depth_search")
-    timed(gn, "_eval_costs", "gn cost eval")
-    timed(gn, "_eval_constraints", "gn constraint eval")
+    timed(gn.GNView, "evaluate", "gn cost eval")
+    timed(gn.GNView, "linearise", "gn constraint eval")
 
     run_stage = F._run_stage
 
@@ -122,12 +123,12 @@ def install(dump: Path | None, tag: str):
 
     F._run_stage = stage_wrapper
 
-    dense = gn.solve_dense_qp
+    dense = gn.solve_step_qp  # a frame's step QP (DAQP, dense_qp, Clarabel)
     counter = [0, 0]  # frame QPs, window QPs dumped
 
-    def dense_wrapper(H, q, A, lo, hi, dlo, dhi, **k):
+    def dense_wrapper(H, q, A, lo, hi, dlo, dhi, price, **k):
         t = time.perf_counter()
-        out = dense(H, q, A, lo, hi, dlo, dhi, **k)
+        out = dense(H, q, A, lo, hi, dlo, dhi, price, **k)
         dt = time.perf_counter() - t
         QPS[-1]["dense_time"] = dt
         QPS[-1]["dense_ok"] = out is not None
@@ -135,11 +136,11 @@ def install(dump: Path | None, tag: str):
         if dump is not None:
             dump.mkdir(parents=True, exist_ok=True)
             np.savez_compressed(dump / f"{tag}_{counter[0]:04d}.npz", H=H, q=q, A=A, lo=lo, hi=hi, dlo=dlo, dhi=dhi,
-                                elastic_price=k.get("elastic_price") or 0.0, stage=STAGE[0])
+                                elastic_price=float(price), stage=STAGE[0])
             counter[0] += 1
         return out
 
-    gn.solve_dense_qp = dense_wrapper
+    gn.solve_step_qp = dense_wrapper
 
     qp_step = gn._qp_step
 
@@ -159,16 +160,16 @@ def install(dump: Path | None, tag: str):
 
     gn._qp_step = step_wrapper
 
-    solve_blocks = gn.solve_blocks
+    solve_view = solve_module.solve_view  # every Gauss-Newton solve goes through solve.solve
 
     def blocks_wrapper(*a, **k):
         start = len(QPS)
-        rep = solve_blocks(*a, **k)
+        rep = solve_view(*a, **k)
         ITERS.append({"stage": STAGE[0], "kind": "gn", "iterations": rep.iterations, "qp_calls": len(QPS) - start,
                       "time": rep.time, "status": rep.status})
         return rep
 
-    gn.solve_blocks = blocks_wrapper
+    solve_module.solve_view = blocks_wrapper
 
 
 def summarise(wall: float) -> dict:

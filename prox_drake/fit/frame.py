@@ -19,30 +19,15 @@ from prox_drake.body.start_poses import start_pose
 from prox_drake.camera import Camera
 from prox_drake.errors import NoPersonError
 from prox_drake.fit import terms as T
-from prox_drake.fit.active_set import (  # noqa: F401  (re-exported: the frame fit's active set)
-    ACTIVE_SLACK,
-    EXACT_ROUNDS,
-    ActiveSet,
-    ScanCheck,
-    scan_check,
-    scan_rows,
-    screened_rows,
-)
+from prox_drake.fit.active_set import ACTIVE_SLACK, ScanCheck, scan_check  # noqa: F401  (ACTIVE_SLACK: re-exported)
 from prox_drake.fit.config import FitConfig, Stage
-from prox_drake.fit.context import (  # noqa: F401  (re-exported for callers of the frame fit)
+from prox_drake.fit.context import (  # noqa: F401  (the sampling, pose-mode and box helpers: re-exported)
     FrameData,
     _sample_set,
     body_samples,
-    depth_context,
-    farthest_point_sample,
-    frame_terms,
-    max_penetration,
     nearest_pose_mode,
-    observed_landmarks,
-    replace_pose,
     scene_box,
     scene_context,
-    stage_layout,
     world_up,
 )
 from prox_drake.fit.core import build_problem, solve_rounds
@@ -358,9 +343,7 @@ def fit_frame(model: BodyModel, data: FrameData, config: FitConfig | None = None
 def stage_problem(model: BodyModel, params: BodyParams, stage: Stage, data: FrameData, config: FitConfig,
                   ctx: dict | None = None):
     """The ``FitProblem`` of one stage of one frame from ``params`` (before its rows are placed:
-    ``core.solve_rounds`` places them)."""
-    if ctx is None:
-        ctx = scene_context(model, config) if config.uses_scene and data.scene is not None else {}
+    ``core.solve_rounds`` places them; ``build_problem`` adds the scene context ``ctx`` lacks)."""
     return build_problem(model, [data], [params], stage, config, ctx, name=stage.name)
 
 

@@ -71,7 +71,7 @@ from prox_drake.body import BodyModel, BodyParams
 from prox_drake.body.contact import contact_union
 from prox_drake.fit.config import FitConfig, Stage
 from prox_drake.fit.context import FrameData, body_samples
-from prox_drake.fit.core import build_problem, placeholder, solve_rounds
+from prox_drake.fit.core import build_problem, solve_rounds
 from prox_drake.fit.frame import fit_frame
 from prox_drake.fit.problem import FitProblem
 from prox_drake.fit.solve import POLISH
